@@ -18,9 +18,11 @@ EXECUTABLES = ("mfpm_node", "mfpm_fit")
 def imported_ros_packages() -> set[str]:
     """Top-level ROS packages that the project's code imports."""
     ros_packages = {"rclpy", "std_msgs", "geometry_msgs", "sensor_msgs", "visualization_msgs",
-                    "diagnostic_msgs", "builtin_interfaces", "rosidl_runtime_py", "tf2_ros"}
+                    "diagnostic_msgs", "builtin_interfaces", "rosidl_runtime_py", "tf2_ros",
+                    "rcl_interfaces", "launch", "launch_ros", "ament_index_python"}
     found = set()
-    for path in list((REPO / "mfpm_ros").rglob("*.py")) + list((REPO / "msg_adapters").rglob("*.py")):
+    sources = [REPO / "mfpm_ros", REPO / "msg_adapters", REPO / "launch"]
+    for path in (p for source in sources for p in source.rglob("*.py")):
         for match in re.finditer(r"^\s*(?:from|import)\s+([a-zA-Z_]\w*)", path.read_text(), re.M):
             if match.group(1) in ros_packages:
                 found.add(match.group(1))

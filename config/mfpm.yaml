@@ -1,0 +1,38 @@
+# mfpm_node parameters with their defaults (node name `mfpm`). Load with
+#   ros2 run mfpm_ros mfpm_node --ros-args --params-file config/mfpm.yaml
+# or through launch/mfpm.launch.py. Ranges and descriptions: `ros2 param describe /mfpm <name>`.
+mfpm:
+  ros__parameters:
+    # Message type on `keypoints` (read-only): float32_multiarray | pose_array | yolo |
+    # hri_skeleton2d | openpose_ros | openpose_ros2 (third-party types need their package built).
+    input_type: float32_multiarray
+    # Keypoint order for float32_multiarray / pose_array: auto (from the count) | body25 |
+    # coco17 | coco18.
+    keypoint_layout: auto
+    # Body model file (SMPL .npz/.pkl); empty = the shipped open model.
+    model_path: ""
+    # SMPLify pose prior gmm_08.pkl; empty = the built-in prior.
+    gmm_path: ""
+    # Pinhole camera used until a sensor_msgs/CameraInfo arrives on `camera_info`
+    # (principal point at the image centre).
+    focal_length_px: 1000.0
+    image_width: 1280
+    image_height: 720
+    # Frame id of the outputs for inputs without a header (float32_multiarray).
+    camera_frame: camera
+    # MFPM energy terms.
+    use_head_term: true
+    use_orientation_term: true
+    # Mesh markers (namespace `mesh`), at most mesh_rate_hz so the mesh never caps the joint rate.
+    publish_mesh: true
+    mesh_rate_hz: 10.0
+    # Marker lifetime in seconds so stale bodies disappear (0 = forever).
+    marker_lifetime_s: 0.5
+    max_people: 10
+    # Keypoint subscription reliability (read-only): reliable | best_effort.
+    input_qos: reliable
+    # latest: fit the newest frame, count the skipped ones (live robots);
+    # none: fit every frame in order (replay, tests).
+    drop_policy: latest
+    # cpu | cuda
+    device: cpu

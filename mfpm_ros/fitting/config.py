@@ -1,0 +1,156 @@
+"""Every weight, threshold and iteration count of the MFPM fitter, in one place.
+
+Each default says where it comes from:
+  [paper]   Zhang et al., "Three-dimensional Human Pose Reconstruction Based on Multifeature
+            Point Matching", Laser & Optoelectronics Progress 59(16), 2022 (../shared/seed/).
+  [SMPLify] Bogo et al., "Keep it SMPL", ECCV 2016, and its public fit_3d.py; the same numbers
+            are reused by SPIN's PyTorch re-implementation (Kolotouros et al., ICCV 2019).
+  [measured] chosen here by measurement on synthetic fits of the default model (see the
+            report in ``python -m mfpm_ros.fitting --bench`` and test/test_fitting.py).
+
+Units and scale
+---------------
+All image-space energies are computed in **reference pixels**: image coordinates multiplied by
+``reference_height_px / camera.height``. SMPLify's sigma (100 px) and its prior weights were tuned
+on LSP images about 200-250 px tall, and SPIN reuses them unchanged on 224 px crops; measuring
+residuals as if every image were ``reference_height_px`` = 224 px tall keeps that balance between
+the data terms and the priors for any image size. Equivalently, in the camera's own pixels,
+sigma scales as ``sigma_px * H / 224`` and every prior weight (an energy weight, i.e. the
+squared residual weight) scales as ``(H / 224)**2`` relative to the data term.
+
+The data terms are ``w * sigma**2 * rho(e)`` with ``rho(e) = e**2 / (sigma**2 + e**2)`` (the
+paper's eq. 3-4). The ``sigma**2`` factor is SMPLify's ``GMOf`` (SPIN's ``gmof``): it makes the
+term equal to the squared error for small errors, which is the scale the prior weights assume.
+Prior weights follow SMPLify's chumpy convention: a weight multiplies a *residual*, so the
+energy carries its square (SPIN writes ``pose_prior_weight ** 2``).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+
+@dataclass
+class FitConfig:
+    # --- which parts of the method run --------------------------------------------------------
+    use_head_term: bool = True          # [paper] stage 4, E_H over the five head points
+    use_orientation_term: bool = True   # [paper] stage 2, the E_o flip test for side-on bodies
+    # SMPLify's own flip test (for the `smplify` baseline of the benchmark; only used when
+    # use_orientation_term is False): try the 180-degree turn when the 2D shoulder distance alone
+    # is small, fit both fully and keep the lower total energy [SMPLify fit_3d.py
+    # `try_both_orient`].
+    smplify_flip_test: bool = False
+    optimizer: str = "lm"               # 'lm' (Levenberg-Marquardt) | 'lbfgs' | 'adam' [measured]
+
+    # --- scale --------------------------------------------------------------------------------
+    reference_height_px: float = 224.0  # [SMPLify/SPIN] see module docstring
+    sigma_px: float = 100.0             # [paper] eq. 4, Geman-McClure sigma, reference pixels
+    default_focal_factor: float = 1.0   # focal = factor * image diagonal when no intrinsics are
+                                        # known (CLIFF, Li et al. ECCV 2022: a ~55 deg diagonal FOV)
+
+    # --- keypoint validity --------------------------------------------------------------------
+    # Points at or below this confidence are ignored. OpenPose's own display threshold
+    # (--render_threshold) is 0.05; a detector's "not found" is 0.
+    min_confidence: float = 0.05
+    min_torso_points: int = 3           # of the 4 torso points (shoulders, hips), with at least
+                                        # one shoulder and one hip [measured: 3 points fix the
+                                        # 6-DOF torso pose; 2 leave it underdetermined]
+    min_torso_px: float = 1.0           # 2D torso height below this (px) is degenerate
+
+    # --- stage 1: torso init ------------------------------------------------------------------
+    torso_iterations: int = 8           # [measured] LM converges in 3-6 on clean input
+    # Depth regulariser towards the similar-triangles estimate f * H_3d / H_2d; SMPLify's camera
+    # init uses weight 1e2 on the squared depth difference ("depth_loss_weight" in SPIN). Here it
+    # is on the *relative* difference (scale-free), in residual units.
+    torso_depth_weight: float = 10.0    # [SMPLify-like, measured]
+
+    # --- stage 2: orientation (flip) test -------------------------------------------------------
+    # A body is side-on when both the 2D shoulder width and the 2D hip width, divided by the 2D
+    # torso height, are below this fraction of the model's frontal width/height ratios: 0.6 is
+    # |cos(yaw)| < 0.6, i.e. within about 53 degrees of a profile view [measured].
+    side_on_ratio: float = 0.6
+    # The two candidate orientations are both carried through this many body-stage annealing
+    # steps before E_o (wrists, ankles) is compared. The paper compares on its HMR-initialised
+    # posed model; ours starts from the rest pose, whose wrists and ankles project almost
+    # identically for a body and its 180-degree turn, so the limbs must first bend. Batching two
+    # candidates costs almost nothing [measured].
+    flip_test_after_steps: int = 4
+
+    # --- stage 3: body, SMPLify's annealing ------------------------------------------------------
+    # [SMPLify] fit_3d.py: opt_weights = zip([4.04e2, 4.04e2, 57.4, 4.78], [1e2, 5e1, 1e1, .5e1])
+    pose_prior_weights: tuple[float, ...] = (404.0, 404.0, 57.4, 4.78)
+    shape_prior_weights: tuple[float, ...] = (100.0, 50.0, 10.0, 5.0)
+    # [SMPLify] the angle prior weight is 0.317 * the pose prior weight of the stage
+    angle_prior_factor: float = 0.317
+    body_iterations: tuple[int, ...] = (4, 4, 4, 8)   # LM iterations per step [measured]
+    # [SMPLify] sph_coll weight 1e3 (on its Gaussian overlap); here on sphere overlap in metres
+    interpenetration_weight: float = 1000.0
+    use_interpenetration: bool = True
+
+    # --- built-in pose prior (used when no GMM file is given) ------------------------------------
+    # Residual = pose weight * sqrt(0.5) * theta / neutral_sigma_rad per pose component: the
+    # "weak pull to neutral"; with the final weight 4.78 a joint 30 degrees off neutral costs
+    # about as much as a 2-reference-pixel error at one keypoint [measured].
+    neutral_sigma_rad: float = 1.0
+    # Range limits (anatomical ranges, see priors.py) act with this constant residual weight per
+    # radian of violation, not annealed: they are limits, not a preference [measured].
+    range_weight: float = 300.0
+
+    # --- stage 4: head ----------------------------------------------------------------------------
+    head_weight: float = 1.0            # [paper] gamma_j = head_weight * confidence_j (eq. 5)
+    head_iterations: int = 6            # [measured]
+
+    # --- LM details ---------------------------------------------------------------------------------
+    lm_initial_damping: float = 1e-3    # Marquardt's lambda on diag(J^T J) [measured]
+    lm_rel_tol: float = 1e-5            # stop a person when the cost falls by less than this
+    lbfgs_iterations_factor: int = 3    # when optimizer='lbfgs': max_iter = factor * LM budget
+    adam_lr: float = 0.02               # when optimizer='adam' (per-step budget x 10)
+
+    # --- warm start (tracking) ----------------------------------------------------------------------
+    warm_iterations: int = 3            # [measured] final stage (body + head) iterations
+    temporal_pose_weight: float = 20.0  # residual weight per radian of frame-to-frame change
+    temporal_shape_weight: float = 50.0  # per unit of beta change (a person's shape is constant)
+    temporal_transl_weight: float = 20.0  # per metre of frame-to-frame translation change
+    # Cold fallback when the warm fit's mean reprojection error exceeds this fraction of the
+    # 2D torso height (about 10 cm on an adult) [measured].
+    warm_fallback_rel_error: float = 0.12
+
+    def __post_init__(self) -> None:
+        if len(self.pose_prior_weights) != len(self.shape_prior_weights) or \
+                len(self.pose_prior_weights) != len(self.body_iterations):
+            raise ValueError("pose_prior_weights, shape_prior_weights and body_iterations must "
+                             "have one entry per annealing step")
+        if self.optimizer not in ("lm", "lbfgs", "adam"):
+            raise ValueError(f"optimizer must be 'lm', 'lbfgs' or 'adam', not {self.optimizer!r}")
+        self.pose_prior_weights = tuple(float(w) for w in self.pose_prior_weights)
+        self.shape_prior_weights = tuple(float(w) for w in self.shape_prior_weights)
+        self.body_iterations = tuple(int(n) for n in self.body_iterations)
+
+    # --- presets for the benchmark's methods ----------------------------------------------------------
+    @classmethod
+    def smplify(cls, **overrides) -> "FitConfig":
+        """SMPLify's method: data term and priors only, its shoulder-distance flip test."""
+        return cls(**{"use_head_term": False, "use_orientation_term": False,
+                      "smplify_flip_test": True, **overrides})
+
+    @classmethod
+    def mfpm_no_head(cls, **overrides) -> "FitConfig":
+        return cls(**{"use_head_term": False, **overrides})
+
+    def replace(self, **changes) -> "FitConfig":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass
+class TrackerConfig:
+    max_age_s: float = 1.0           # a track not seen for this long is dropped [measured]
+    # A stamp more than this after the previous frame is a jump (bag loop, sim time): reset.
+    max_stamp_jump_s: float = 2.0
+    # Nearest-keypoint association: mean 2D distance over shared points, divided by the
+    # track's 2D torso height, must be below this to continue a track [measured].
+    association_max_rel_dist: float = 0.5
+    warm_start: bool = True
+    max_tracks: int = 64
+
+
+__all__ = ["FitConfig", "TrackerConfig"]

@@ -1,0 +1,377 @@
+"""The priors E_p of the paper's eq. 6 (all from SMPLify), as residual functions over tensors.
+
+* angle prior E_a: SMPLify's exponential penalty on elbows and knees bending backwards;
+* pose prior E_theta: SMPLify's 8-Gaussian max-mixture when the user supplies ``gmm_08.pkl``
+  (:func:`load_gmm`), otherwise the built-in prior that needs no data: per-joint anatomical
+  range limits (:data:`JOINT_RANGES_DEG`) plus a weak pull to a relaxed neutral pose;
+* interpenetration E_sp: spheres along the torso and limbs whose radii come from the model's
+  surface and follow the shape (:class:`SphereSet`); overlap of non-adjacent parts is penalised;
+* shape prior E_beta: ``|beta|^2``.
+
+Pose vectors are SMPL's ``body_pose`` (69 = 23 joints x axis-angle), joint j at ``3*(j-1)``.
+SMPL's rest frames are aligned with the body: x = the body's left, y = up, z = forward.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ..body_model import SMPL_JOINT_NAMES, BodyModel, ModelFileError
+from ..safe_pickle import safe_load_pickle
+
+NUM_BODY_POSE = 69
+
+# --- angle prior [SMPLify] ------------------------------------------------------------------
+# SMPLify (and SPIN's `angle_prior`): exp(sign * theta) at body_pose[[52, 55, 9, 12]] with signs
+# (+1, -1, -1, -1): left elbow y, right elbow y, left knee x, right knee x. A knee flexes with
+# +x (the shank swings back), a left elbow with -y (the forearm swings forward); the penalised
+# direction is the unnatural one.
+ANGLE_PRIOR_INDEX = (52, 55, 9, 12)
+ANGLE_PRIOR_SIGN = (1.0, -1.0, -1.0, -1.0)
+
+
+def angle_prior_residuals(body_pose: Tensor, weight: float) -> Tensor:
+    """(..., 69) -> (..., 4): ``weight * exp(sign * theta)``; energy ``weight^2 sum exp(...)^2``."""
+    index = torch.as_tensor(ANGLE_PRIOR_INDEX, device=body_pose.device)
+    sign = body_pose.new_tensor(ANGLE_PRIOR_SIGN)
+    return weight * torch.exp(body_pose.index_select(-1, index) * sign)
+
+
+# --- built-in pose prior: anatomical ranges + neutral pull ------------------------------------
+# Normal active ranges of motion of adults from the American Academy of Orthopaedic Surgeons'
+# tables (AAOS, "Joint Motion: Method of Measuring and Recording", 1965; reprinted in Greene &
+# Heckman, "The Clinical Measurement of Joint Motion", AAOS 1994) and Norkin & White ("Measurement
+# of Joint Motion: A Guide to Goniometry", 5th ed., 2016): hip flexion 120 / extension 30 /
+# abduction 45 / adduction 30 / rotation 45 each way; knee flexion 135; ankle dorsiflexion 20 /
+# plantarflexion 50 / inversion 35 / eversion 15; thoracolumbar flexion 80 / extension 25 /
+# lateral flexion 35 / rotation 45; cervical flexion 45 / extension 45 / lateral flexion 45 /
+# rotation 60-80; shoulder flexion 180 / extension 60 / abduction 180 / horizontal adduction 135
+# / internal 70 / external rotation 90; elbow flexion 150, pronation 80 / supination 80; wrist
+# flexion 80 / extension 70 / radial 20 / ulnar deviation 30; sternoclavicular elevation 45.
+# Ranges shared by several SMPL joints (spine1-3; neck + head; collar + shoulder) are split
+# between them. The limits below are boxes on the axis-angle components (x, y, z) of the left
+# joint in degrees, with a small margin, since axis-angle components are Euler angles only
+# approximately; the right side is the mirror image (x, -y, -z).
+JOINT_RANGES_DEG: dict[str, tuple[tuple[float, float], ...]] = {
+    # hip: -x flexes (thigh forward), +z abducts the left thigh, y rotates it about its axis
+    "left_hip": ((-125, 35), (-50, 50), (-35, 50)),
+    # knee: +x flexes; ~10 deg of hyperextension; little rotation
+    "left_knee": ((-10, 145), (-20, 20), (-10, 10)),
+    # ankle: -x dorsiflexes (toes up); -z inverts the left sole
+    "left_ankle": ((-25, 55), (-25, 25), (-35, 20)),
+    "left_foot": ((-40, 30), (-10, 10), (-10, 10)),
+    # thoracolumbar range split over three joints; +x flexes (bends forward)
+    "spine1": ((-15, 35), (-20, 20), (-15, 15)),
+    "spine2": ((-15, 35), (-20, 20), (-15, 15)),
+    "spine3": ((-15, 35), (-20, 20), (-15, 15)),
+    # cervical range split over neck and head; y turns the head
+    "neck": ((-30, 30), (-45, 45), (-25, 25)),
+    "head": ((-30, 30), (-45, 45), (-25, 25)),
+    # sternoclavicular: +z elevates the left collar, -y protracts it
+    "left_collar": ((-15, 15), (-20, 15), (-10, 30)),
+    # glenohumeral, from the T-pose: -z lowers the left arm (hanging = -90), -y swings it forward
+    "left_shoulder": ((-90, 90), (-135, 45), (-100, 90)),
+    # elbow: -y flexes the left forearm; x is pro/supination about the forearm
+    "left_elbow": ((-90, 90), (-150, 10), (-15, 15)),
+    # wrist: -z flexes (palm down in the T-pose), -y deviates towards the thumb
+    "left_wrist": ((-30, 30), (-20, 30), (-80, 70)),
+    "left_hand": ((-20, 20), (-20, 20), (-20, 20)),
+}
+
+# The relaxed standing pose the neutral pull aims at (axis-angle degrees, left side; mirrored):
+# arms hanging about 25 degrees from the body, elbows and knees slightly bent. SMPL's own rest
+# pose is the T-pose, which people rarely hold; pulling to it would lift the arms.
+NEUTRAL_POSE_DEG: dict[str, tuple[float, float, float]] = {
+    "left_shoulder": (0.0, 0.0, -65.0),
+    "left_elbow": (0.0, -15.0, 0.0),
+    "left_knee": (5.0, 0.0, 0.0),
+}
+
+
+def _mirror_name(name: str) -> str | None:
+    return "left_" + name[6:] if name.startswith("right_") else None
+
+
+def _per_joint_table(table: dict, default) -> np.ndarray:
+    """dict of left/central joints -> (23, ...) array over SMPL's body joints (1..23), right
+    side mirrored: axis-angle (x, y, z) -> (x, -y, -z)."""
+    rows = []
+    for name in SMPL_JOINT_NAMES[1:]:
+        left = _mirror_name(name)
+        if name in table:
+            rows.append(np.asarray(table[name], dtype=np.float64))
+        elif left is not None and left in table:
+            value = np.asarray(table[left], dtype=np.float64).copy()
+            if value.ndim == 2:                               # (lo, hi) per axis
+                value[1:] = -value[1:, ::-1]
+            else:
+                value[1:] = -value[1:]
+            rows.append(value)
+        else:
+            rows.append(np.asarray(default, dtype=np.float64))
+    return np.stack(rows)
+
+
+def range_limits_rad() -> tuple[np.ndarray, np.ndarray]:
+    """(lo (69,), hi (69,)) radians for body_pose, from :data:`JOINT_RANGES_DEG`."""
+    table = _per_joint_table(JOINT_RANGES_DEG, ((-180, 180),) * 3)   # (23,3,2)
+    rad = np.radians(table)
+    return rad[..., 0].reshape(-1), rad[..., 1].reshape(-1)
+
+
+def neutral_pose_rad() -> np.ndarray:
+    """(69,) the relaxed neutral body_pose (radians)."""
+    return np.radians(_per_joint_table(NEUTRAL_POSE_DEG, (0.0, 0.0, 0.0))).reshape(-1)
+
+
+def range_residuals(body_pose: Tensor, lo: Tensor, hi: Tensor, weight: float) -> Tensor:
+    """(..., 69) -> (..., 69): ``weight * (relu(theta - hi) + relu(lo - theta))`` (radians);
+    zero inside the range, so it never biases a plausible pose."""
+    return weight * (torch.relu(body_pose - hi) + torch.relu(lo - body_pose))
+
+
+def neutral_residuals(body_pose: Tensor, neutral: Tensor, weight: float, sigma_rad: float
+                      ) -> Tensor:
+    """(..., 69) -> (..., 69): ``weight * sqrt(0.5) * (theta - neutral) / sigma`` -- the weak
+    pull to a neutral pose, a single wide Gaussian in SMPLify's 0.5 * Mahalanobis form."""
+    return (weight * math.sqrt(0.5) / sigma_rad) * (body_pose - neutral)
+
+
+# --- SMPLify's Gaussian mixture pose prior ----------------------------------------------------
+
+@dataclass(frozen=True)
+class GMMPrior:
+    """SMPLify's max-mixture: energy ``min_k 0.5 (theta - mu_k)^T P_k (theta - mu_k) + c_k``.
+
+    means (K,69), chol (K,69,69) with ``P_k = chol_k chol_k^T`` (P = inverse covariance),
+    const (K,) = ``-log w_k + 0.5 (log det Sigma_k - min_k log det Sigma_k)`` (SMPLify's
+    normalised mixture weights, SPIN's ``nll_weights``; the common (2 pi)^(69/2) drops out).
+    """
+    path: str
+    means: Tensor
+    chol: Tensor
+    const: Tensor
+
+    def to(self, dtype, device) -> "GMMPrior":
+        return GMMPrior(self.path, self.means.to(dtype=dtype, device=device),
+                        self.chol.to(dtype=dtype, device=device),
+                        self.const.to(dtype=dtype, device=device))
+
+
+def load_gmm(path: str | Path) -> GMMPrior:
+    """Load a pose mixture in SMPLify's ``gmm_08.pkl`` layout (a pickled dict with ``means``
+    (K,69), ``covars`` (K,69,69), ``weights`` (K,)) through the restricted unpickler.
+
+    Raises :class:`ModelFileError` naming the file and the problem (unsafe or corrupt pickle,
+    missing key, wrong shape, non-finite values, covariance not positive definite).
+    """
+    path = Path(path).expanduser()
+    if not path.exists():
+        raise ModelFileError(f"{path}: no such GMM file")
+    if path.is_dir():
+        raise ModelFileError(f"{path}: is a directory, not a GMM file")
+    data = safe_load_pickle(path)
+    missing = [k for k in ("means", "covars", "weights") if k not in data]
+    if missing:
+        raise ModelFileError(f"{path}: GMM file lacks {', '.join(missing)} (SMPLify's "
+                             "gmm_08.pkl layout: means (K,69), covars (K,69,69), weights (K,))")
+    arrays = {}
+    for key in ("means", "covars", "weights"):
+        value = data[key]
+        if not isinstance(value, np.ndarray) or value.dtype.kind not in "fiu":
+            raise ModelFileError(f"{path}: GMM {key!r} is not a numeric array")
+        value = value.astype(np.float64)
+        if not np.isfinite(value).all():
+            raise ModelFileError(f"{path}: GMM {key!r} contains NaN or infinite values")
+        arrays[key] = value
+    means, covars, weights = arrays["means"], arrays["covars"], arrays["weights"].reshape(-1)
+    if means.ndim != 2 or means.shape[1] != NUM_BODY_POSE or means.shape[0] < 1:
+        raise ModelFileError(f"{path}: GMM 'means' has shape {means.shape}, expected (K, 69)")
+    k = means.shape[0]
+    if covars.shape != (k, NUM_BODY_POSE, NUM_BODY_POSE):
+        raise ModelFileError(f"{path}: GMM 'covars' has shape {covars.shape}, expected "
+                             f"({k}, 69, 69)")
+    if weights.shape != (k,):
+        raise ModelFileError(f"{path}: GMM 'weights' has shape {weights.shape}, expected ({k},)")
+    if (weights <= 0).any():
+        raise ModelFileError(f"{path}: GMM 'weights' must be positive")
+    covars = 0.5 * (covars + covars.transpose(0, 2, 1))
+    try:
+        precisions = np.linalg.inv(covars)
+        chol = np.linalg.cholesky(0.5 * (precisions + precisions.transpose(0, 2, 1)))
+        sign, logdet = np.linalg.slogdet(covars)
+    except np.linalg.LinAlgError:
+        raise ModelFileError(f"{path}: a GMM covariance is not positive definite") from None
+    if (sign <= 0).any() or not np.isfinite(chol).all():
+        raise ModelFileError(f"{path}: a GMM covariance is not positive definite")
+    const = -np.log(weights / weights.sum()) + 0.5 * (logdet - logdet.min())
+    as_t = lambda a: torch.as_tensor(a, dtype=torch.float64)  # noqa: E731
+    return GMMPrior(str(path), as_t(means), as_t(chol), as_t(const))
+
+
+def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float) -> tuple[Tensor, Tensor]:
+    """Max-mixture residuals of the best component per sample.
+
+    body_pose (..., 69) -> (residuals (..., 69) = ``weight sqrt(0.5) chol_k^T (theta - mu_k)``,
+    constant (...) = ``weight^2 c_k``), k the component of lowest energy. The constant does not
+    change the gradient; it is added to the reported energy.
+    """
+    diff = body_pose.unsqueeze(-2) - gmm.means                              # (...,K,69)
+    whitened = torch.einsum("...ki,kij->...kj", diff, gmm.chol)           # (...,K,69)
+    energy = 0.5 * (whitened * whitened).sum(-1) + gmm.const              # (...,K)
+    best = energy.argmin(-1, keepdim=True)                                 # (...,1)
+    chosen = torch.take_along_dim(whitened, best.unsqueeze(-1), dim=-2).squeeze(-2)
+    const = torch.take_along_dim(gmm.const.expand_as(energy), best, dim=-1).squeeze(-1)
+    return (weight * math.sqrt(0.5)) * chosen, (weight * weight) * const
+
+
+# --- shape prior ------------------------------------------------------------------------------
+
+def shape_residuals(betas: Tensor, weight: float) -> Tensor:
+    """(..., NB) -> (..., NB): ``weight * beta`` (betas are unit-variance PCA coefficients)."""
+    return weight * betas
+
+
+# --- interpenetration ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SphereSet:
+    """Spheres along the bones of the body for the interpenetration term.
+
+    centres = ``interp @ joints``: interp (S,24) places each sphere at a fixed fraction along a
+    bone of the posed skeleton. radius(beta) = ``radius0 + radius_dirs @ beta`` (S,), fitted to
+    the model's surface around that point (see :func:`build_spheres`). pairs (P,2): sphere
+    pairs on non-adjacent parts that do not touch in the rest pose.
+    """
+    interp: Tensor        # (S,24)
+    radius0: Tensor       # (S,)
+    radius_dirs: Tensor   # (S,NB)
+    pairs: Tensor         # (P,2) long
+    part_of: tuple[str, ...]
+
+    def to(self, dtype, device) -> "SphereSet":
+        return SphereSet(self.interp.to(dtype=dtype, device=device),
+                         self.radius0.to(dtype=dtype, device=device),
+                         self.radius_dirs.to(dtype=dtype, device=device),
+                         self.pairs.to(device=device), self.part_of)
+
+
+# (part, joint a, joint b, fractions along a->b, joints whose skin the radius is measured on)
+_J = {n: i for i, n in enumerate(SMPL_JOINT_NAMES)}
+_PARTS = [
+    ("torso", "pelvis", "spine1", (0.0,), ("pelvis",)),
+    ("torso", "spine1", "spine2", (0.0,), ("spine1",)),
+    ("torso", "spine2", "spine3", (0.0,), ("spine2",)),
+    ("torso", "spine3", "neck", (0.0, 0.35, 0.7), ("spine3",)),
+    ("head", "neck", "head", (1.6,), ("head",)),
+]
+for _side in ("left", "right"):
+    _PARTS += [
+        (f"{_side}_upper_arm", f"{_side}_shoulder", f"{_side}_elbow", (0.35, 0.75),
+         (f"{_side}_shoulder",)),
+        (f"{_side}_forearm", f"{_side}_elbow", f"{_side}_wrist", (0.25, 0.75),
+         (f"{_side}_elbow",)),
+        (f"{_side}_hand", f"{_side}_wrist", f"{_side}_hand", (1.0,),
+         (f"{_side}_wrist", f"{_side}_hand")),
+        (f"{_side}_thigh", f"{_side}_hip", f"{_side}_knee", (0.25, 0.5, 0.75), (f"{_side}_hip",)),
+        (f"{_side}_shin", f"{_side}_knee", f"{_side}_ankle", (0.25, 0.5, 0.75),
+         (f"{_side}_knee",)),
+    ]
+# Parts joined at a joint may overlap there; their spheres are never compared.
+_ADJACENT = {("torso", "head")}
+for _side in ("left", "right"):
+    _ADJACENT |= {("torso", f"{_side}_upper_arm"), ("torso", f"{_side}_thigh"),
+                  (f"{_side}_upper_arm", f"{_side}_forearm"), (f"{_side}_forearm", f"{_side}_hand"),
+                  (f"{_side}_thigh", f"{_side}_shin")}
+# Lower quantile of the surface's distance from the bone axis: a sphere inscribed in an
+# elliptical cross-section (the torso is wider than deep) rather than one bulging out of it, so
+# the penalty fires on clear penetration only [measured on the default model].
+RADIUS_QUANTILE = 0.25
+
+
+def _radii(vertices: np.ndarray, joints: np.ndarray, owner: np.ndarray) -> list[float]:
+    """Radius of each sphere of _PARTS for one shaped rest mesh. vertices (V,3), joints
+    (24,3), owner (V,) index of the joint with the largest skinning weight."""
+    out = []
+    for _, a, b, fractions, skin in _PARTS:
+        pa, pb = joints[_J[a]], joints[_J[b]]
+        axis = pb - pa
+        length = max(np.linalg.norm(axis), 1e-6)
+        axis = axis / length
+        mask = np.isin(owner, [_J[s] for s in skin])
+        pts = vertices[mask]
+        spacing = length * (0.5 / max(len(fractions), 1) + 0.15)
+        for t in fractions:
+            centre = pa + t * (pb - pa)
+            rel = pts - centre
+            along = rel @ axis
+            radial = np.linalg.norm(rel - along[:, None] * axis, axis=1)
+            near = np.abs(along) <= spacing
+            if near.sum() < 8:                   # thin slab: use the nearest part vertices
+                order = np.argsort(np.linalg.norm(rel, axis=1))[:32]
+                near = np.zeros(len(pts), bool)
+                near[order] = True
+            out.append(float(np.quantile(radial[near], RADIUS_QUANTILE)) if near.any() else 0.02)
+    return out
+
+
+def build_spheres(model: BodyModel) -> SphereSet:
+    """Spheres of the model, radii linear in beta (central differences at beta = +-1)."""
+    v_template = model.v_template.detach().double().cpu().numpy()
+    shapedirs = model.shapedirs.detach().double().cpu().numpy()             # (V,3,NB)
+    j_reg = model.J_regressor.detach().double().cpu().numpy()
+    weights = model.lbs_weights.detach().double().cpu().numpy()
+    surface = model.surface_vertex_count if model.surface_vertex_count > 0 else len(v_template)
+    owner = np.argmax(weights, axis=1)
+    owner[surface:] = -1                                                    # helper vertices
+
+    def radii(betas: np.ndarray) -> np.ndarray:
+        verts = v_template + shapedirs @ betas
+        return np.asarray(_radii(verts, j_reg @ verts, owner))
+
+    nb = model.num_betas
+    radius0 = radii(np.zeros(nb))
+    dirs = np.stack([(radii(np.eye(nb)[k]) - radii(-np.eye(nb)[k])) / 2.0 for k in range(nb)], 1)
+
+    interp, part_of = [], []
+    for part, a, b, fractions, _ in _PARTS:
+        for t in fractions:
+            row = np.zeros(len(SMPL_JOINT_NAMES))
+            row[_J[a]] += 1.0 - t
+            row[_J[b]] += t
+            interp.append(row)
+            part_of.append(part)
+    interp = np.stack(interp)
+    rest_joints = j_reg @ v_template
+    centres = interp @ rest_joints
+    pairs = []
+    for i in range(len(part_of)):
+        for j in range(i + 1, len(part_of)):
+            pi, pj = part_of[i], part_of[j]
+            if pi == pj or (pi, pj) in _ADJACENT or (pj, pi) in _ADJACENT:
+                continue
+            if np.linalg.norm(centres[i] - centres[j]) < radius0[i] + radius0[j]:
+                continue                         # touching at rest: treated as adjacent
+            pairs.append((i, j))
+    t = lambda a: torch.as_tensor(a, dtype=torch.float64)  # noqa: E731
+    return SphereSet(t(interp), t(np.maximum(radius0, 0.005)), t(dirs),
+                     torch.as_tensor(np.asarray(pairs, dtype=np.int64).reshape(-1, 2)),
+                     tuple(part_of))
+
+
+def interpenetration_residuals(joints: Tensor, betas: Tensor, spheres: SphereSet, weight: float
+                               ) -> Tensor:
+    """E_sp: joints (..., 24, 3) posed, betas (..., NB) -> (..., P) = ``weight * relu(r_i + r_j -
+    |c_i - c_j|)`` (metres of overlap) over the sphere pairs."""
+    centres = spheres.interp @ joints                                       # (...,S,3)
+    radius = (spheres.radius0 + betas @ spheres.radius_dirs.T).clamp(min=0.005)  # (...,S)
+    i, j = spheres.pairs[:, 0], spheres.pairs[:, 1]
+    delta = centres.index_select(-2, i) - centres.index_select(-2, j)      # (...,P,3)
+    distance = torch.sqrt((delta * delta).sum(-1) + 1e-12)
+    overlap = radius.index_select(-1, i) + radius.index_select(-1, j) - distance
+    return weight * torch.relu(overlap)

@@ -1,0 +1,487 @@
+"""Fit results -> ROS messages (MarkerArray, PoseArray, Float32MultiArray, DiagnosticArray).
+
+A fit result is any object with the FitResult fields: fitted, joints3d (25, 3) metres in the
+camera optical frame, BODY_25 order; joint_rotations (25, 3, 3) global rotations; betas (10,),
+global_orient (3,), body_pose (69,), transl (3,); vertices (V, 3) or None; track_id int or None;
+energy dict[str, float].
+
+Only people that are published are the `publishable` ones: fitted and with every array finite
+(and within float32 range, since the SMPL parameters go out as float32). All builders apply the
+same rule, so the markers, joints and parameters of one frame always describe the same people,
+and no builder can emit a NaN (each asserts it on the arrays it sends).
+
+Only the generated message modules are imported (no rclpy): the results are plain message
+objects, ready for Publisher.publish or rclpy.serialization. `build_markers_cdr` returns the same
+MarkerArray already CDR-serialised, built with numpy: the mesh marker (tens of thousands of
+geometry_msgs/Point) costs ~100x less that way, and `Publisher.publish(bytes)` sends it as is.
+"""
+from __future__ import annotations
+
+import array
+import colorsys
+import math
+import numbers
+import operator
+import struct
+
+import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, Pose, PoseArray, Quaternion
+from std_msgs.msg import ColorRGBA, Float32MultiArray, Header, MultiArrayDimension
+from visualization_msgs.msg import Marker, MarkerArray
+
+JOINT_COUNT = 25  # BODY_25
+
+# BODY_25 bones as (parent, child) keypoint indices, following OpenPose's BODY_25 skeleton:
+# 0 nose, 1 neck, 2-4 right arm, 5-7 left arm, 8 mid hip, 9-11 right leg, 12-14 left leg,
+# 15/16 right/left eye, 17/18 right/left ear, 19-21 left big toe/small toe/heel,
+# 22-24 right big toe/small toe/heel. A tree: 24 bones over 25 points.
+BODY25_BONES: tuple[tuple[int, int], ...] = (
+    (1, 0), (1, 2), (2, 3), (3, 4), (1, 5), (5, 6), (6, 7), (1, 8),
+    (8, 9), (9, 10), (10, 11), (8, 12), (12, 13), (13, 14),
+    (0, 15), (15, 17), (0, 16), (16, 18),
+    (14, 19), (19, 20), (14, 21), (11, 22), (22, 23), (11, 24),
+)
+
+# The 85 values per person of build_smpl, in order: (name, count).
+SMPL_PARAMS: tuple[tuple[str, int], ...] = (
+    ("betas", 10), ("global_orient", 3), ("body_pose", 69), ("transl", 3))
+SMPL_PARAM_COUNT = sum(count for _, count in SMPL_PARAMS)  # 85
+
+NS_JOINTS, NS_SKELETON, NS_MESH = "joints", "skeleton", "mesh"
+JOINT_DIAMETER_M = 0.05   # sphere size: visible at room scale, smaller than a limb
+BONE_WIDTH_M = 0.02
+MESH_ALPHA = 0.7          # see-through enough to show the joints and bones inside
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+# ---------------------------------------------------------------------------------------------
+# Which people go out, and how they look.
+
+def _finite_array(value, shape: tuple[int, ...], name: str) -> np.ndarray | None:
+    """value as float64 of `shape`, or None when it holds a non-finite or float32-overflowing
+    number. A wrong shape is a programming error (the fitter's contract) and raises."""
+    data = np.asarray(value, dtype=np.float64)
+    if data.shape != shape:
+        raise ValueError(f"fit result {name}: shape {data.shape}, expected {shape}")
+    if not (np.isfinite(data).all() and (np.abs(data) <= _FLOAT32_MAX).all()):
+        return None
+    return data
+
+
+def publishable(results) -> list:
+    """The results that are published: fitted, every array finite. Same order as given."""
+    kept = []
+    for result in results:
+        if not getattr(result, "fitted", False):
+            continue
+        arrays = [
+            _finite_array(result.joints3d, (JOINT_COUNT, 3), "joints3d"),
+            _finite_array(result.joint_rotations, (JOINT_COUNT, 3, 3), "joint_rotations"),
+        ] + [_finite_array(getattr(result, name), (count,), name) for name, count in SMPL_PARAMS]
+        vertices = getattr(result, "vertices", None)
+        if vertices is not None:
+            vertices = np.asarray(vertices, dtype=np.float64)
+            if vertices.ndim != 2 or vertices.shape[1] != 3:
+                raise ValueError(f"fit result vertices: shape {vertices.shape}, expected (V, 3)")
+            arrays.append(_finite_array(vertices, vertices.shape, "vertices"))
+        if all(a is not None for a in arrays):
+            kept.append(result)
+    return kept
+
+
+def marker_id(track_id, index: int) -> int:
+    """Marker id of a person: the track id (mod 2^31, Marker.id is int32), so a track keeps its
+    markers across frames; without a track id, -(index + 1), which no track id can collide with."""
+    if track_id is None or isinstance(track_id, bool) or not isinstance(track_id, numbers.Integral):
+        return -(index + 1)
+    return int(track_id) % 2**31
+
+
+def track_colour(track_id, index: int) -> tuple[float, float, float]:
+    """A colour per track, a pure function of the id: hues spaced by the golden ratio, so
+    consecutive ids are far apart on the colour wheel. (r, g, b) in [0, 1], rounded to float32
+    (ColorRGBA's type) so a message object equals its own serialised form."""
+    hue = (marker_id(track_id, index) * 0.6180339887498949) % 1.0
+    return tuple(_float32(c) for c in colorsys.hsv_to_rgb(hue, 0.65, 0.95))
+
+
+def _float32(value: float) -> float:
+    return float(np.float32(value))
+
+
+def rotations_to_quaternions(rotations: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotation matrices -> (N, 4) unit quaternions (x, y, z, w), w >= 0.
+
+    Each row is computed from the largest of |w|, |x|, |y|, |z| (the well-conditioned branch),
+    so matrices near 180-degree rotations stay accurate; the result is renormalised, which also
+    absorbs small non-orthogonality from float32 fits.
+    """
+    m = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
+    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    m10, m11, m12 = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
+    m20, m21, m22 = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
+    # 4 * squares of w, x, y, z (before taking the largest).
+    four_sq = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22,
+                        1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=1)
+    # candidates[:, k] = 4 * q_k * (w, x, y, z) for each choice k of the large component.
+    candidates = np.stack([
+        np.stack([four_sq[:, 0], m21 - m12, m02 - m20, m10 - m01], axis=1),
+        np.stack([m21 - m12, four_sq[:, 1], m01 + m10, m02 + m20], axis=1),
+        np.stack([m02 - m20, m01 + m10, four_sq[:, 2], m12 + m21], axis=1),
+        np.stack([m10 - m01, m02 + m20, m12 + m21, four_sq[:, 3]], axis=1),
+    ], axis=1)
+    best = np.argmax(four_sq, axis=1)
+    wxyz = candidates[np.arange(len(m)), best]
+    wxyz /= np.linalg.norm(wxyz, axis=1, keepdims=True)
+    wxyz *= np.where(wxyz[:, :1] < 0, -1.0, 1.0)
+    return wxyz[:, [1, 2, 3, 0]]
+
+
+def _stamp(stamp_ns) -> tuple[int, int]:
+    if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, numbers.Integral):
+        raise ValueError(f"stamp_ns must be an integer number of nanoseconds, got {stamp_ns!r}")
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    if not -2**31 <= sec < 2**31:
+        raise ValueError(f"stamp_ns {stamp_ns} does not fit builtin_interfaces/Time")
+    return sec, nanosec
+
+
+def _lifetime(lifetime_s) -> tuple[int, int]:
+    seconds = float(lifetime_s)
+    if not math.isfinite(seconds) or seconds < 0 or seconds >= 2**31:
+        raise ValueError(f"lifetime_s must be finite and >= 0, got {lifetime_s!r}")
+    total_ns = round(seconds * 1e9)
+    return total_ns // 1_000_000_000, total_ns % 1_000_000_000
+
+
+def _header(stamp_ns, frame_id: str) -> Header:
+    sec, nanosec = _stamp(stamp_ns)
+    return Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=str(frame_id))
+
+
+# ---------------------------------------------------------------------------------------------
+# Markers. Both the message-object builder and the CDR builder work from the same plain specs,
+# so they cannot disagree (test_outputs compares the bytes).
+
+class _MarkerSpec:
+    """One marker: ns, id, type, action, scale (3,), colour (4,), points (N, 3) float64 or,
+    for a mesh, (vertices (V, 3), faces (F, 3)) so points are gathered only when encoding."""
+
+    __slots__ = ("ns", "marker_id", "marker_type", "action", "scale", "colour", "points", "mesh")
+
+    def __init__(self, ns, marker_id_, marker_type, action, scale, colour, points=None, mesh=None):
+        self.ns, self.marker_id, self.marker_type, self.action = ns, marker_id_, marker_type, action
+        self.scale, self.colour, self.points, self.mesh = scale, colour, points, mesh
+
+
+def _marker_specs(results, faces, with_mesh: bool) -> list[_MarkerSpec]:
+    people = publishable(results)
+    if not people:
+        return [_MarkerSpec("", 0, Marker.ARROW, Marker.DELETEALL, (0.0, 0.0, 0.0),
+                            (0.0, 0.0, 0.0, 0.0), points=np.zeros((0, 3)))]
+    if with_mesh and faces is not None:
+        faces = np.asarray(faces)
+        if faces.ndim != 2 or faces.shape[1] != 3 or faces.dtype.kind not in "iu":
+            raise ValueError(f"faces: expected (F, 3) integers, got {faces.shape} {faces.dtype}")
+    bones = np.asarray(BODY25_BONES).reshape(-1)
+    specs = []
+    for index, result in enumerate(people):
+        ident = marker_id(result.track_id, index)
+        r, g, b = track_colour(result.track_id, index)
+        joints = np.asarray(result.joints3d, dtype=np.float64)
+        specs.append(_MarkerSpec(NS_JOINTS, ident, Marker.SPHERE_LIST, Marker.ADD,
+                                 (JOINT_DIAMETER_M,) * 3, (r, g, b, 1.0), points=joints))
+        specs.append(_MarkerSpec(NS_SKELETON, ident, Marker.LINE_LIST, Marker.ADD,
+                                 (BONE_WIDTH_M, 0.0, 0.0), (r, g, b, 1.0), points=joints[bones]))
+        vertices = getattr(result, "vertices", None)
+        if with_mesh and faces is not None and vertices is not None:
+            vertices = np.asarray(vertices, dtype=np.float64)
+            if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+                raise ValueError(f"faces index outside the {len(vertices)} vertices")
+            specs.append(_MarkerSpec(NS_MESH, ident, Marker.TRIANGLE_LIST, Marker.ADD,
+                                     (1.0, 1.0, 1.0), (r, g, b, _float32(MESH_ALPHA)),
+                                     mesh=(vertices, faces)))
+    return specs
+
+
+# geometry_msgs/Point objects are the cost of a mesh marker (3 per triangle). Creating them with
+# __new__ and the slots directly is ~2x faster than Point(x=, y=, z=) (it skips the keyword
+# handling and per-field setters); it is used only when the class has exactly the slots of the
+# rosidl generator we were written against, otherwise the public constructor is used.
+_POINT_FAST = list(getattr(Point, "__slots__", ())) == ["_x", "_y", "_z", "_check_fields"]
+
+
+def _point_objects(values: np.ndarray) -> list:
+    """(N, 3) float64 -> list of N geometry_msgs/Point."""
+    assert np.isfinite(values).all(), "non-finite marker point"
+    rows = values.tolist()   # Python floats: what the field setters expect
+    if not _POINT_FAST:
+        return [Point(x=x, y=y, z=z) for x, y, z in rows]
+    new = Point.__new__
+    points = []
+    append = points.append
+    for x, y, z in rows:
+        point = new(Point)
+        point._check_fields = False
+        point._x, point._y, point._z = x, y, z
+        append(point)
+    return points
+
+
+def _spec_points(spec: _MarkerSpec) -> list:
+    if spec.mesh is None:
+        return _point_objects(spec.points)
+    vertices, faces = spec.mesh
+    # One Point per vertex, shared by every triangle that uses it: V objects instead of 3F
+    # (~14k instead of ~80k). Serialisation reads each list entry, so sharing is invisible on
+    # the wire; a caller that mutates one point of the list mutates them all.
+    per_vertex = _point_objects(vertices)
+    flat = faces.reshape(-1).tolist()
+    if not flat:
+        return []
+    if len(flat) == 1:
+        return [per_vertex[flat[0]]]
+    return list(operator.itemgetter(*flat)(per_vertex))
+
+
+def build_markers(results, stamp_ns: int, frame_id: str, faces, lifetime_s: float,
+                  with_mesh: bool) -> MarkerArray:
+    """visualization_msgs/MarkerArray for RViz / Foxglove.
+
+    Per published person (see `publishable`), in the input's header: `joints` SPHERE_LIST of the
+    25 joints, `skeleton` LINE_LIST of BODY25_BONES, and when with_mesh and both faces (F, 3) and
+    the result's vertices (V, 3) are given, `mesh` TRIANGLE_LIST (3F points, one colour). The
+    marker id is the track's (`marker_id`), the colour the track's (`track_colour`), and every
+    marker has `lifetime` lifetime_s (0 = forever) so a person who left disappears. With nobody
+    to publish the array holds one DELETEALL marker (empty namespace: every namespace).
+    """
+    sec, nanosec = _stamp(stamp_ns)
+    life_sec, life_nanosec = _lifetime(lifetime_s)
+    frame_id = str(frame_id)
+    markers = []
+    for spec in _marker_specs(results, faces, with_mesh):
+        marker = Marker()
+        marker.header.stamp.sec, marker.header.stamp.nanosec = sec, nanosec
+        marker.header.frame_id = frame_id
+        marker.ns, marker.id, marker.type, marker.action = (
+            spec.ns, spec.marker_id, spec.marker_type, spec.action)
+        marker.pose.orientation.w = 1.0
+        marker.scale.x, marker.scale.y, marker.scale.z = (float(v) for v in spec.scale)
+        marker.color = ColorRGBA(r=float(spec.colour[0]), g=float(spec.colour[1]),
+                                 b=float(spec.colour[2]), a=float(spec.colour[3]))
+        if spec.action != Marker.DELETEALL:
+            marker.lifetime = Duration(sec=life_sec, nanosec=life_nanosec)
+        marker.points = _spec_points(spec)
+        markers.append(marker)
+    return MarkerArray(markers=markers)
+
+
+class _CdrWriter:
+    """Plain little-endian CDR as rmw_fastrtps / rclpy.serialization write it: a 4-byte
+    encapsulation header, then each primitive aligned to its own size, counted from the end of
+    that header."""
+
+    def __init__(self):
+        self._chunks = [b"\x00\x01\x00\x00"]
+        self._size = 0
+
+    def _add(self, data: bytes, alignment: int) -> None:
+        pad = -self._size % alignment
+        if pad:
+            self._chunks.append(b"\x00" * pad)
+        self._chunks.append(data)
+        self._size += pad + len(data)
+
+    def int32(self, value: int) -> None:
+        self._add(struct.pack("<i", value), 4)
+
+    def uint32(self, value: int) -> None:
+        self._add(struct.pack("<I", value), 4)
+
+    def boolean(self, value: bool) -> None:
+        self._add(b"\x01" if value else b"\x00", 1)
+
+    def float32s(self, values) -> None:
+        self._add(struct.pack(f"<{len(values)}f", *values), 4)
+
+    def float64s(self, values) -> None:
+        self._add(struct.pack(f"<{len(values)}d", *values), 8)
+
+    def string(self, text: str) -> None:
+        data = text.encode("utf-8")
+        self.uint32(len(data) + 1)
+        self._add(data + b"\x00", 1)
+
+    def point_sequence(self, points: np.ndarray) -> None:
+        """geometry_msgs/Point[] from (N, 3) float64: a count, then 3N doubles."""
+        self.uint32(len(points))
+        if len(points):
+            self._add(np.ascontiguousarray(points, dtype="<f8").tobytes(), 8)
+
+    def getvalue(self) -> bytes:
+        return b"".join(self._chunks)
+
+
+# The Marker fields, in order, that build_markers_cdr encodes (visualization_msgs in Jazzy).
+_MARKER_FIELDS = ("header", "ns", "id", "type", "action", "pose", "scale", "color", "lifetime",
+                  "frame_locked", "points", "colors", "texture_resource", "texture",
+                  "uv_coordinates", "text", "mesh_resource", "mesh_file",
+                  "mesh_use_embedded_materials")
+
+
+def build_markers_cdr(results, stamp_ns: int, frame_id: str, faces, lifetime_s: float,
+                      with_mesh: bool) -> bytes:
+    """The same MarkerArray as build_markers, serialised to CDR without creating any Point
+    object, for Publisher.publish(bytes) and for MCAP writers. rclpy deserialises it to a
+    message equal to build_markers'; the bytes equal rclpy.serialization.serialize_message's
+    except for alignment padding, which we write as zeros and rclpy leaves undefined. Raises RuntimeError when the installed
+    visualization_msgs/Marker is not the definition this encoder was written for."""
+    if tuple(Marker.get_fields_and_field_types()) != _MARKER_FIELDS:
+        raise RuntimeError("visualization_msgs/Marker differs from the Jazzy definition that "
+                           "build_markers_cdr encodes; use build_markers")
+    sec, nanosec = _stamp(stamp_ns)
+    life_sec, life_nanosec = _lifetime(lifetime_s)
+    frame_id = str(frame_id)
+    specs = _marker_specs(results, faces, with_mesh)
+    cdr = _CdrWriter()
+    cdr.uint32(len(specs))
+    for spec in specs:
+        cdr.int32(sec)
+        cdr.uint32(nanosec)
+        cdr.string(frame_id)
+        cdr.string(spec.ns)
+        cdr.int32(spec.marker_id)
+        cdr.int32(spec.marker_type)
+        cdr.int32(spec.action)
+        cdr.float64s((0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))      # pose: origin, identity
+        cdr.float64s(tuple(float(v) for v in spec.scale))
+        cdr.float32s(tuple(float(v) for v in spec.colour))
+        if spec.action != Marker.DELETEALL:
+            cdr.int32(life_sec)
+            cdr.uint32(life_nanosec)
+        else:
+            cdr.int32(0)
+            cdr.uint32(0)
+        cdr.boolean(False)                                      # frame_locked
+        if spec.mesh is None:
+            points = spec.points
+        else:
+            vertices, mesh_faces = spec.mesh
+            points = vertices[mesh_faces.reshape(-1)]
+        assert np.isfinite(points).all(), "non-finite marker point"
+        cdr.point_sequence(points)
+        cdr.uint32(0)                                           # colors
+        cdr.string("")                                          # texture_resource
+        cdr.int32(0)                                            # texture.header.stamp
+        cdr.uint32(0)
+        cdr.string("")                                          # texture.header.frame_id
+        cdr.string("")                                          # texture.format
+        cdr.uint32(0)                                           # texture.data
+        cdr.uint32(0)                                           # uv_coordinates
+        cdr.string("")                                          # text
+        cdr.string("")                                          # mesh_resource
+        cdr.string("")                                          # mesh_file.filename
+        cdr.uint32(0)                                           # mesh_file.data
+        cdr.boolean(False)                                      # mesh_use_embedded_materials
+    return cdr.getvalue()
+
+
+# ---------------------------------------------------------------------------------------------
+# Joints, SMPL parameters, diagnostics.
+
+def build_joints(results, stamp_ns: int, frame_id: str) -> PoseArray:
+    """geometry_msgs/PoseArray: P*25 poses, person-major (publishable people in order), BODY_25
+    order; position = joint in metres in the input's frame, orientation = the joint's global
+    rotation as a unit quaternion (x, y, z, w)."""
+    people = publishable(results)
+    if people:
+        positions = np.concatenate([np.asarray(r.joints3d, dtype=np.float64) for r in people])
+        rotations = np.concatenate([np.asarray(r.joint_rotations, dtype=np.float64).reshape(-1, 3, 3)
+                                    for r in people])
+        quaternions = rotations_to_quaternions(rotations)
+    else:
+        positions, quaternions = np.zeros((0, 3)), np.zeros((0, 4))
+    assert np.isfinite(positions).all() and np.isfinite(quaternions).all(), "non-finite joint"
+    poses = [Pose(position=Point(x=px, y=py, z=pz),
+                  orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))
+             for (px, py, pz), (qx, qy, qz, qw) in zip(positions.tolist(), quaternions.tolist())]
+    return PoseArray(header=_header(stamp_ns, frame_id), poses=poses)
+
+
+def smpl_vector(result) -> np.ndarray:
+    """(85,) float64: betas(10), global_orient(3), body_pose(69), transl(3)."""
+    return np.concatenate([np.asarray(getattr(result, name), dtype=np.float64).reshape(count)
+                           for name, count in SMPL_PARAMS])
+
+
+def build_smpl(results) -> Float32MultiArray:
+    """std_msgs/Float32MultiArray of the publishable people's SMPL parameters: (P, 85) as
+    layout.dim = [("person", P, P*85), ("param", 85, 85)], data_offset 0; per person the values
+    of SMPL_PARAMS in order. No header (the type has none): pair it with ~/joints by arrival."""
+    people = publishable(results)
+    values = (np.stack([smpl_vector(r) for r in people]) if people
+              else np.zeros((0, SMPL_PARAM_COUNT))).astype(np.float32)
+    assert np.isfinite(values).all(), "non-finite SMPL parameter"
+    message = Float32MultiArray()
+    message.layout.dim = [
+        MultiArrayDimension(label="person", size=len(people), stride=len(people) * SMPL_PARAM_COUNT),
+        MultiArrayDimension(label="param", size=SMPL_PARAM_COUNT, stride=SMPL_PARAM_COUNT),
+    ]
+    message.layout.data_offset = 0
+    message.data = array.array("f", values.tobytes())
+    return message
+
+
+def _diagnostic_text(value) -> str:
+    """A KeyValue value: numbers compactly, non-finite as 'n/a' (never 'nan' on the wire)."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, numbers.Integral):
+        return str(int(value))
+    if isinstance(value, numbers.Real):
+        number = float(value)
+        return f"{number:.4g}" if math.isfinite(number) else "n/a"
+    if isinstance(value, dict):
+        return " ".join(f"{key}={_diagnostic_text(item)}" for key, item in value.items())
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return ", ".join(_diagnostic_text(item) for item in value)
+    return str(value)
+
+
+def _energy_text(energy) -> str:
+    """A person's energy: a number, or a dict of terms shown as 'total=.. term=..' (the total
+    summed from the terms when the dict has none)."""
+    if isinstance(energy, dict):
+        terms = {str(k): float(v) for k, v in energy.items()}
+        if "total" not in terms:
+            terms = {"total": sum(terms.values()), **terms}
+        return _diagnostic_text(terms)
+    return _diagnostic_text(energy)
+
+
+def build_diagnostics(stats: dict, stamp_ns: int, *, energies: dict | None = None,
+                      hardware_id: str = "", name: str = "mfpm: body fit",
+                      warning: str = "") -> DiagnosticArray:
+    """diagnostic_msgs/DiagnosticArray with one DiagnosticStatus.
+
+    stats: figures to report, in order, each as a KeyValue (key as given, value formatted;
+        e.g. input_rate_hz, fit_latency_mean_ms, fit_latency_p95_ms, dropped, rejected, model).
+    energies: per person (key, e.g. 'person 3') -> total energy or dict of energy terms; one
+        KeyValue 'energy <key>' each.
+    warning: level WARN with this message when non-empty, else OK. The caller decides what
+        deserves a warning because only it knows the counters' history (e.g. rejects since the
+        last report); this builder is stateless.
+    """
+    status = DiagnosticStatus(
+        level=DiagnosticStatus.WARN if warning else DiagnosticStatus.OK,
+        name=str(name), message=str(warning) if warning else "OK", hardware_id=str(hardware_id))
+    values = [KeyValue(key=str(key), value=_diagnostic_text(value)) for key, value in stats.items()]
+    for person, energy in (energies or {}).items():
+        values.append(KeyValue(key=f"energy {person}", value=_energy_text(energy)))
+    status.values = values
+    return DiagnosticArray(header=_header(stamp_ns, ""), status=[status])

@@ -1,0 +1,271 @@
+"""Helpers for the node's topic-level tests (test_node.py, test_node_abuse.py): starting
+mfpm_node as a separate process, building keypoint messages from a synthetic sequence, talking
+to the node's parameter services and reading its outputs. Real rclpy and DDS throughout."""
+from __future__ import annotations
+
+import array
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from ros_harness import PYTHON, RosProcess, TestNode, wait_until
+
+# Model import + load on 2 busy cores takes a while; discovery a few seconds more.
+NODE_START_TIMEOUT_S = 180.0
+# One fit is tens of ms; this only bounds a broken node's test, it is not a performance limit.
+OUTPUT_TIMEOUT_S = 60.0
+
+# The synthetic camera (mfpm_ros.synth.SceneConfig): 1280x720, f = 900 px, principal point at
+# the centre, so the node's own parameters describe it exactly (no CameraInfo needed).
+CAMERA_PARAMETERS = {"focal_length_px": 900.0, "image_width": 1280, "image_height": 720}
+
+
+def node_command(namespace: str, parameters: dict, extra: Sequence[str] = ()) -> list[str]:
+    """mfpm_node in `namespace`, its /diagnostics remapped into the namespace so several test
+    nodes on one domain never mix their counters."""
+    command = [PYTHON, "-m", "mfpm_ros.node", *extra, "--ros-args",
+               "-r", f"__ns:={namespace}", "-r", f"/diagnostics:={namespace}/diagnostics"]
+    for name, value in parameters.items():
+        command += ["-p", f"{name}:={_cli_value(value)}"]
+    return command
+
+
+def _cli_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return value if value else "''"
+    return repr(value)
+
+
+@dataclass
+class NodeUnderTest:
+    """One mfpm_node process and this test process's endpoints to it."""
+
+    process: RosProcess
+    ros: TestNode
+    namespace: str
+    message_type: type
+
+    def __post_init__(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseArray
+        from std_msgs.msg import Float32MultiArray
+        from visualization_msgs.msg import MarkerArray
+
+        ns = self.namespace
+        self.fqn = f"{ns}/mfpm"
+        self.joints = self.ros.collect(f"{self.fqn}/joints", PoseArray, qos=1000)
+        self.markers = self.ros.collect(f"{self.fqn}/markers", MarkerArray, qos=1000)
+        self.smpl = self.ros.collect(f"{self.fqn}/smpl", Float32MultiArray, qos=1000)
+        self.diagnostics = self.ros.collect(f"{ns}/diagnostics", DiagnosticArray, qos=100)
+        # Deep enough that a fast burst is never overwritten before DDS delivers it.
+        self.publisher = self.ros.publisher(f"{ns}/keypoints", self.message_type, qos=20000)
+
+    def wait_ready(self) -> None:
+        """The node has loaded its model (its publishers exist) and each side hears the other."""
+        deadline = time.monotonic() + NODE_START_TIMEOUT_S
+
+        def remaining() -> float:
+            return max(1.0, deadline - time.monotonic())
+
+        def started() -> bool:
+            self.process.assert_running()
+            return self.ros.node.count_publishers(f"{self.fqn}/joints") > 0
+        wait_until(started, remaining(), f"{self.fqn} to start")
+        self.ros.wait_for_subscribers(self.publisher, timeout_s=remaining())
+        for topic in ("joints", "markers", "smpl"):
+            wait_until(lambda: self.ros.node.count_subscribers(f"{self.fqn}/{topic}") > 0
+                       and self.ros.node.count_publishers(f"{self.fqn}/{topic}") > 0,
+                       remaining(), f"{self.fqn}/{topic} to connect")
+
+    def publish(self, msg) -> None:
+        self.publisher.publish(msg)
+
+    def wait_outputs(self, count: int, timeout_s: float = OUTPUT_TIMEOUT_S) -> None:
+        """`count` frames came back on each output topic (joints, smpl, markers)."""
+        def done() -> bool:
+            self.process.assert_running()
+            return min(len(self.joints), len(self.smpl), len(self.markers)) >= count
+        wait_until(done, timeout_s,
+                   f"{count} outputs from {self.fqn} (joints {len(self.joints)}, "
+                   f"smpl {len(self.smpl)}, markers {len(self.markers)})")
+
+    def clear(self) -> None:
+        for received in (self.joints, self.markers, self.smpl, self.diagnostics):
+            received.clear()
+
+    def latest_diagnostics(self, after_ns: int = 0) -> dict[str, str]:
+        """KeyValues of the newest /diagnostics message stamped after `after_ns`."""
+        for msg in reversed(self.diagnostics):
+            if stamp_ns(msg.header) > after_ns:
+                return {kv.key: kv.value for status in msg.status for kv in status.values}
+        return {}
+
+    def wait_diagnostics(self, predicate, timeout_s: float = 30.0, what: str = "diagnostics"
+                         ) -> dict[str, str]:
+        """Waits for a /diagnostics report that satisfies predicate(values)."""
+        def check():
+            self.process.assert_running()
+            values = self.latest_diagnostics()
+            return values if values and predicate(values) else None
+        return wait_until(check, timeout_s, what, poll_s=0.1)
+
+    def set_parameters(self, **values) -> list:
+        return set_parameters(self.ros, self.fqn, values)
+
+    def get_parameters(self, *names: str) -> dict:
+        return get_parameters(self.ros, self.fqn, names)
+
+
+# ----------------------------------------------------------------------------------------------
+# Parameter services (rcl_interfaces/srv/SetParameters, GetParameters), as `ros2 param` uses them.
+
+def _call(ros: TestNode, service_type, name: str, request, timeout_s: float = 30.0):
+    client = ros.node.create_client(service_type, name)
+    try:
+        wait_until(client.service_is_ready, timeout_s, f"service {name}")
+        future = client.call_async(request)
+        wait_until(future.done, timeout_s, f"reply from {name}")
+        return future.result()
+    finally:
+        ros.node.destroy_client(client)
+
+
+def set_parameters(ros: TestNode, node_fqn: str, values: dict) -> list:
+    """One SetParametersResult per value, in order."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    request = SetParameters.Request(
+        parameters=[Parameter(name, value=value).to_parameter_msg() for name, value in values.items()])
+    return list(_call(ros, SetParameters, f"{node_fqn}/set_parameters", request).results)
+
+
+def get_parameters(ros: TestNode, node_fqn: str, names: Sequence[str]) -> dict:
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.parameter import parameter_value_to_python
+
+    reply = _call(ros, GetParameters, f"{node_fqn}/get_parameters",
+                  GetParameters.Request(names=list(names)))
+    return {name: parameter_value_to_python(value) for name, value in zip(names, reply.values)}
+
+
+# ----------------------------------------------------------------------------------------------
+# Inputs
+
+@lru_cache(maxsize=None)
+def sequence(people: int = 1, seconds: float = 2.0, rate_hz: float = 30.0, layout: str = "body25",
+             name: str = "Walking", view_deg: float = 20.0, start_ns: int = 1_000_000_000_000):
+    """A synthetic sequence from the real (shipped open) model with exact keypoints: the fitter
+    is told the true camera, so its 3D joints can be compared with the generating truth."""
+    from mfpm_ros.synth import CorruptionConfig, SynthConfig, make_sequence
+
+    config = SynthConfig(corruption=CorruptionConfig(enabled=False))
+    return make_sequence(name, people=people, seconds=seconds, rate_hz=rate_hz, layout=layout,
+                         seed=3, setting="same-model", view_deg=view_deg, start_ns=start_ns,
+                         config=config)
+
+
+def float32_message(keypoints: np.ndarray, labels=("person", "keypoint", "channel")):
+    """std_msgs/Float32MultiArray from (P, K, 3) keypoints, layout.dim = (P, K, 3)."""
+    from std_msgs.msg import Float32MultiArray, MultiArrayDimension
+
+    people, count, channels = keypoints.shape
+    msg = Float32MultiArray()
+    sizes = (people, count, channels)
+    strides = (people * count * channels, count * channels, channels)
+    msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride)
+                      for label, size, stride in zip(labels, sizes, strides)]
+    msg.data = array.array("f", np.asarray(keypoints, dtype=np.float32).tobytes())
+    return msg
+
+
+def pose_array_message(keypoints: np.ndarray, stamp: int, frame_id: str):
+    """geometry_msgs/PoseArray: P*K poses person-major, position = (x px, y px, confidence)."""
+    from geometry_msgs.msg import Point, Pose, PoseArray
+
+    msg = PoseArray()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp), 1_000_000_000)
+    msg.header.frame_id = frame_id
+    msg.poses = [Pose(position=Point(x=float(x), y=float(y), z=float(c)))
+                 for x, y, c in np.asarray(keypoints, dtype=np.float64).reshape(-1, 3)]
+    return msg
+
+
+def malformed_float32_messages() -> dict[str, object]:
+    """One Float32MultiArray per way a detector's message can be broken."""
+    from std_msgs.msg import Float32MultiArray, MultiArrayDimension
+
+    good = sequence().frames[0].keypoints
+    two_dims = float32_message(good)
+    two_dims.layout.dim = two_dims.layout.dim[:2]
+    wrong_k = float32_message(np.zeros((1, 20, 3)) + 100.0)       # 20 keypoints: no layout
+    short = float32_message(good)
+    short.data = short.data[:-7]                                   # fewer values than layout.dim
+    transposed = float32_message(np.transpose(good, (1, 0, 2)), labels=("keypoint", "person", "channel"))
+    zero_dims = Float32MultiArray()
+    zero_dims.layout.dim = [MultiArrayDimension(label="", size=0, stride=0) for _ in range(2)]
+    return {
+        "wrong layout.dim (2 dims)": two_dims,
+        "empty": Float32MultiArray(),
+        "wrong K (20)": wrong_k,
+        "data shorter than layout": short,
+        "transposed labels": transposed,
+        "4 channels": float32_message(np.ones((1, 25, 4))),
+        "zero dims": zero_dims,
+    }
+
+
+def nan_float32_message():
+    """Readable but all NaN: the adapter sanitises NaN to missing points, so this is a frame
+    with nobody fittable (it is not rejected; the fit reports the person not fitted)."""
+    return float32_message(np.full((1, 25, 3), np.nan))
+
+
+# ----------------------------------------------------------------------------------------------
+# Outputs
+
+def stamp_ns(header) -> int:
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+def joints_array(msg) -> np.ndarray:
+    """PoseArray -> (P, 25, 3) metres."""
+    points = np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses])
+    return points.reshape(-1, 25, 3)
+
+
+def marker_namespaces(msg) -> set[str]:
+    return {m.ns for m in msg.markers}
+
+
+def marker_ids(msg, ns: str = "joints") -> list[int]:
+    return sorted(m.id for m in msg.markers if m.ns == ns)
+
+
+def all_finite(msg) -> bool:
+    """No NaN/inf anywhere in a PoseArray, MarkerArray or Float32MultiArray."""
+    if hasattr(msg, "poses"):
+        values = [v for p in msg.poses for v in (p.position.x, p.position.y, p.position.z,
+                                                  p.orientation.x, p.orientation.y,
+                                                  p.orientation.z, p.orientation.w)]
+    elif hasattr(msg, "markers"):
+        values = [v for m in msg.markers for p in m.points for v in (p.x, p.y, p.z)]
+    else:
+        values = list(msg.data)
+    return bool(np.isfinite(np.asarray(values, dtype=np.float64)).all())
+
+
+def pelvis_relative_error_m(predicted: np.ndarray, truth: np.ndarray) -> float:
+    """Mean joint distance after putting both pelvises (BODY_25 MidHip, 8) at the origin."""
+    return float(np.linalg.norm((predicted - predicted[8]) - (truth - truth[8]), axis=-1).mean())
+
+
+def process_rss_mb(pid: int) -> float:
+    import psutil
+
+    return psutil.Process(pid).memory_info().rss / 2**20
