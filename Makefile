@@ -25,8 +25,9 @@ test: venv
 demo: venv
 	$(PY) -m mfpm_ros.demo
 
+# Anny's first model construction takes about a minute; it is cached where the tests cache it.
 open-model: venv
-	$(PY) -m mfpm_ros.open_model_build -o mfpm_ros/data/open_body_neutral.npz
+	ANNY_CACHE_DIR=$${ANNY_CACHE_DIR:-$(CURDIR)/.cache/anny} $(PY) -m mfpm_ros.open_model_build -o mfpm_ros/data/open_body_neutral.npz
 
 bench: venv
 	$(PY) -m mfpm_ros.bench --setting both --json docs/bench/results.json --plots docs/bench

@@ -264,7 +264,8 @@ def repose_points(points, heads, bone_weights, rotations, parents):
     # sum_b W_pb (A_b x + t_b) = (sum_b W_pb A_b) x + sum_b W_pb t_b: the blended rotation
     # (P, 3, 3) does not depend on the shape, which keeps memory at O(P) per shape.
     blended = np.einsum("pb,bij->pij", bone_weights, rotations)
-    return np.einsum("pij,...pj->...pi", blended, points) + np.einsum("pb,...bi->...pi", bone_weights, t)
+    return (np.einsum("pij,...pj->...pi", blended, points)
+            + np.einsum("pb,...bi->...pi", bone_weights, t))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -297,27 +298,27 @@ def dense_bone_weights(model) -> np.ndarray:
     return W
 
 
-def adult_shape_basis(model, n: int = NUM_SHAPE_SAMPLES, seed: int = SEED,
-                      num_betas: int = NUM_BETAS, skin_vertices: np.ndarray | None = None,
-                      tposed_blendshapes: np.ndarray | None = None):
+def adult_shape_basis(coefficients: np.ndarray, tposed_skin_blendshapes: np.ndarray,
+                      num_betas: int = NUM_BETAS):
     """PCA of the adult phenotype space, expressed in Anny blendshape coefficients.
 
-    Returns (c_mean (K,), E (K, num_betas), explained (num_betas,)): the open model's shape
-    beta corresponds exactly to Anny's blendshape coefficients c = c_mean + E @ beta. The PCA is
-    over the T-posed skin vertices (tposed_blendshapes (K, V, 3), restricted to skin_vertices),
-    which are linear in c; explained is each component's fraction of the total variance.
+    coefficients: (n, K) Anny blendshape coefficients of n sampled adults;
+    tposed_skin_blendshapes: (K, V, 3) the T-posed skin offset of each blendshape (the T-posed
+    skin is linear in the coefficients). Returns (c_mean (K,), E (K, num_betas), explained
+    (num_betas,)): beta corresponds exactly to Anny's coefficients c_mean + E @ beta, each beta
+    has unit variance over the sample, and explained is each component's fraction of the total
+    variance of the skin vertices.
     """
-    if skin_vertices is None or tposed_blendshapes is None:
-        raise ValueError("skin_vertices and tposed_blendshapes are required")
-    c = phenotype_coefficients(model, sample_adult_phenotypes(model, n, seed)).numpy()
-    c_mean = c.mean(axis=0)
-    cc = c - c_mean
-    G = tposed_blendshapes[:, skin_vertices].reshape(len(c_mean), -1)  # (K, 3V)
+    c_mean = coefficients.mean(axis=0)
+    cc = coefficients - c_mean
+    G = tposed_skin_blendshapes.reshape(len(c_mean), -1)  # (K, 3V)
     # X = cc @ G is (n, 3V); its SVD comes from the small (n, K) matrix cc @ R.T, G.T = Q R.
     _, R = np.linalg.qr(G.T)
     S, sigma, _ = np.linalg.svd(cc @ R.T, full_matrices=False)
     explained = sigma**2 / np.sum(sigma**2)
-    E = cc.T @ S[:, :num_betas] / np.sqrt(n)  # (K, num_betas); shapedir_k = G.T @ E[:, k]
+    # Component k is X.T @ S[:, k] / sqrt(n) = G.T @ (cc.T @ S[:, k] / sqrt(n)): beta_k =
+    # sqrt(n) S[:, k] has unit variance and zero mean over the sample.
+    E = cc.T @ S[:, :num_betas] / np.sqrt(len(cc))
     # Deterministic signs: the largest-magnitude vertex offset of each component is positive.
     dirs = G.T @ E
     peak = np.abs(dirs).argmax(axis=0)
@@ -351,7 +352,7 @@ def _fit_blend(targets: np.ndarray, candidates: np.ndarray, max_vertices: int):
     return chosen, x, rms
 
 
-def regressor_landmarks(model, shapes_rest: np.ndarray, skin_vertices: np.ndarray):
+def regressor_landmarks(shapes_rest: np.ndarray, skin_vertices: np.ndarray):
     """Nose, eyes and ears from Anny's COCO regressor, as small blends of skin vertices.
 
     shapes_rest: (S, V, 3) Anny A-pose rest vertices (all base-mesh vertices, SMPL axes) of S
@@ -378,14 +379,21 @@ def regressor_landmarks(model, shapes_rest: np.ndarray, skin_vertices: np.ndarra
     return out
 
 
-def _foot_landmarks(model, rest_tpose_skin: np.ndarray, skin_vertices: np.ndarray,
+def _foot_landmarks(rest_tpose_skin: np.ndarray, skin_vertices: np.ndarray,
                     skin_weights: np.ndarray):
     """Toes and heels picked on the foot surface of the mean T-posed rest (SMPL axes).
 
+    rest_tpose_skin: (n, 3) skin vertices; skin_vertices: (n,) their Anny base-mesh indices;
+    skin_weights: (n, 24) their SMPL skinning weights. Returns {name: (skin indices (1,),
+    weights (1,), 0.0)}.
+
     The toe tips are the most anterior (largest z) skin vertex among those the MakeHuman default
     rig skins mostly to the distal phalanx of the big toe (`toe1-2`) or of the little toe
-    (`toe5-3`). The heel is the most posterior (smallest z) skin vertex among those skinned
-    mostly to the SMPL ankle joint (foot bone) and lying below it. One vertex each (weight 1).
+    (`toe5-3`): the tip of the toe, as OpenPose's foot keypoints mark it. The heel is the most
+    posterior (smallest z) skin vertex among those skinned mostly to the SMPL ankle joint (the
+    foot bone) in the lower half of the foot: the back of the heel above the sole. One vertex
+    each (weight 1): shape blendshapes are smooth, so the extreme vertex of the mean shape
+    stays at the tip for other shapes.
     """
     from anny.paths import get_anny_root_dir
 
@@ -422,16 +430,10 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
     labels = list(model.bone_labels)
     parents = list(model.bone_parents)
     assert all(p < b for b, p in enumerate(parents)), "parents must precede children"
+    # The rig must have SMPL's tree: each SMPL joint's bone hangs from its SMPL parent's bone.
     for j, bone in enumerate(SMPL_BONES):
-        pj = SMPL_PARENTS[j]
-        p_label = labels[parents[labels.index(bone)]]
-        expected = "Root" if pj < 0 else SMPL_BONES[pj]
-        if pj < 0:
-            assert p_label == "Root", bone
-        elif bone.startswith("middle_01"):
-            assert p_label == SMPL_BONES[pj], (bone, p_label)  # hand_*
-        else:
-            assert p_label == expected, (bone, p_label, expected)
+        parent = labels[parents[labels.index(bone)]]
+        assert parent == ("Root" if SMPL_PARENTS[j] < 0 else SMPL_BONES[SMPL_PARENTS[j]]), bone
 
     # --- vertex set: skin (faces kept) then the helper joint cubes, one per SMPL joint.
     faces_base = skin_faces(model)
@@ -475,9 +477,7 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
     T_blend = repose_points(bs[:, keep], bh, W_anny, A_bones, parents)  # (K, V', 3)
     log(f"re-posed template and {len(T_blend)} blendshapes in {time.time() - t0:.1f} s")
 
-    c_mean, E, explained = adult_shape_basis(
-        model, skin_vertices=np.arange(n_skin), tposed_blendshapes=T_blend)
-    assert np.allclose(c_mean, c_bar)
+    c_mean, E, explained = adult_shape_basis(c_sample, T_blend[:, :n_skin])
     v_template = T_template + np.einsum("k,kvi->vi", c_mean, T_blend)
     shapedirs = np.einsum("kvi,kn->vin", T_blend, E)  # (V', 3, NB)
     log(f"PCA: {NUM_BETAS} components explain {100 * explained.sum():.3f} % "
@@ -489,10 +489,10 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
         J_regressor[j, n_skin + 8 * j + np.arange(8)] = 1.0 / 8.0
 
     # --- landmarks.
-    rng_shapes = c_sample[:LANDMARK_FIT_SHAPES]
-    rest_A = tv[None] + np.einsum("sk,kvi->svi", rng_shapes, bs)  # (S, V, 3) A-pose, all verts
-    lms = regressor_landmarks(model, rest_A, skin)
-    lms.update(_foot_landmarks(model, v_template[:n_skin], skin, weights[:n_skin]))
+    fit_shapes = c_sample[:LANDMARK_FIT_SHAPES]
+    rest_A = tv[None] + np.einsum("sk,kvi->svi", fit_shapes, bs)  # (S, V, 3) A-pose, all verts
+    lms = regressor_landmarks(rest_A, skin)
+    lms.update(_foot_landmarks(v_template[:n_skin], skin, weights[:n_skin]))
     lm_ids = np.zeros((len(LANDMARK_NAMES), LANDMARK_MAX_VERTICES), dtype=np.int64)
     lm_w = np.zeros((len(LANDMARK_NAMES), LANDMARK_MAX_VERTICES))
     for i, name in enumerate(LANDMARK_NAMES):
