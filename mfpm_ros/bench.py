@@ -131,7 +131,9 @@ class Record:
 class MethodRuns:
     records: list[Record] = field(default_factory=list)
     cold_ms: list[float] = field(default_factory=list)
-    warm_ms: list[float] = field(default_factory=list)
+    warm_ms: list[float] = field(default_factory=list)        # pure warm fits (tracking)
+    tracking_ms: list[float] = field(default_factory=list)    # all frames after a clip's first
+    fallbacks: int = 0                                        # warm fits redone cold
 
 
 def _camera(pc):
@@ -150,11 +152,13 @@ def _iterations(r) -> int:
 
 
 def _is_warm(r) -> bool | None:
-    """Whether the tracker used a warm start for this result, when the result says so."""
-    for d in (getattr(r, "timing_ms", None) or {}, getattr(r, "iterations", None) or {}):
-        for k in d:
-            if "cold" in k or "torso" in k:
-                return False
+    """Whether a tracker result was a pure warm fit (True), a cold fit or a warm fit that fell
+    back to a cold one (False: the fitter reports a 'torso' stage), or unknown (None)."""
+    keys = set(getattr(r, "timing_ms", None) or {}) | set(getattr(r, "iterations", None) or {})
+    if "torso" in keys:
+        return False
+    if "warm" in keys:
+        return True
     return None
 
 
@@ -192,7 +196,13 @@ def run_methods(clips: list[Clip], fitters: dict, tracker_factory, methods: Sequ
                 dt = (time.perf_counter() - t0) * 1000.0
                 flag = _is_warm(res[0]) if res else None
                 warm = (not first) if flag is None else flag
-                (runs["mfpm_tracking"].warm_ms if warm else runs["mfpm_tracking"].cold_ms).append(dt)
+                tr = runs["mfpm_tracking"]
+                (tr.warm_ms if warm else tr.cold_ms).append(dt)
+                if not first:
+                    # Every frame after the first is a tracking frame, whether its warm fit
+                    # held or fell back to a cold fit.
+                    tr.tracking_ms.append(dt)
+                    tr.fallbacks += int(not warm)
                 first = False
                 if i in evals:
                     _record(runs["mfpm_tracking"], clip, ci, i, fr, res, dt, warm=warm)
@@ -292,6 +302,11 @@ def score(run: MethodRuns, actions: Sequence[str]) -> dict:
     out["latency_ms"] = {"cold_p50": _pct(run.cold_ms, 50), "cold_p95": _pct(run.cold_ms, 95),
                          "warm_p50": _pct(run.warm_ms, 50), "warm_p95": _pct(run.warm_ms, 95),
                          "cold_n": len(run.cold_ms), "warm_n": len(run.warm_ms)}
+    if run.tracking_ms:
+        out["latency_ms"].update({"tracking_p50": _pct(run.tracking_ms, 50),
+                                  "tracking_p95": _pct(run.tracking_ms, 95),
+                                  "tracking_n": len(run.tracking_ms)})
+        out["warm_fallback_rate"] = run.fallbacks / len(run.tracking_ms)
     return out
 
 
@@ -487,11 +502,12 @@ def write_plots(result: dict, runs: dict, clips: dict, plot_dir: Path, fit_model
     return written
 
 
-def _fit_sheet(runs: dict, clips: dict, path: Path, fit_model, n: int = 4) -> bool:
+def _fit_sheet(runs: dict, clips: dict, path: Path, fit_model, n: int = 6) -> bool:
     """2D keypoints over the projected fitted mesh, and a 3D side view, for a few mfpm fits."""
     import matplotlib.pyplot as plt
     import torch
     from mfpm_ros.forward import KeypointForward
+    from mfpm_ros.keypoints import BODY25_BONES
     picks = []
     for s in runs:
         rec = [r for r in runs[s].get("mfpm", MethodRuns()).records if r.fitted]
@@ -514,25 +530,39 @@ def _fit_sheet(runs: dict, clips: dict, path: Path, fit_model, n: int = 4) -> bo
         cam = seq.fit_camera
         uv = cam.project(v)
         ax = axes[0, k]
-        ax.triplot(uv[:, 0], uv[:, 1], seq.faces[::3] if len(seq.faces) == len(fit_model.faces) else fit_model.faces[::3],
-                   color="0.6", lw=0.1, alpha=0.5)
+        faces = fit_model.faces
+        ax.triplot(uv[:, 0], uv[:, 1], faces[::2], color="0.55", lw=0.1, alpha=0.6)
         kp = fr.keypoints[0]
         ok = kp[:, 2] > 0
-        ax.scatter(kp[ok, 0], kp[ok, 1], s=8, c=kp[ok, 2], cmap="autumn", zorder=3)
-        ax.set_xlim(0, cam.width); ax.set_ylim(cam.height, 0); ax.set_aspect("equal")
-        ax.set_title(f"{s} {r.action} view {clip.view_deg:.0f} deg", fontsize=7)
+        for i, j in BODY25_BONES:
+            if ok[i] and ok[j]:
+                ax.plot(kp[[i, j], 0], kp[[i, j], 1], "-", color="tab:blue", lw=0.8, zorder=2)
+        ax.scatter(kp[ok, 0], kp[ok, 1], s=9, c=kp[ok, 2], cmap="autumn_r", vmin=0, vmax=1, zorder=3)
+        # Crop to the person (detections and mesh) so the fit is readable.
+        pts = np.concatenate([uv, kp[ok, :2]])
+        lo, hi = np.nanmin(pts, 0), np.nanmax(pts, 0)
+        pad = 0.08 * (hi - lo).max()
+        ax.set_xlim(lo[0] - pad, hi[0] + pad); ax.set_ylim(hi[1] + pad, lo[1] - pad)
+        ax.set_aspect("equal")
+        ax.set_title(f"{s}: {r.action}, view {clip.view_deg:.0f} deg\n"
+                     "detections (colour = confidence) over the fitted mesh", fontsize=7)
         ax.set_xticks([]); ax.set_yticks([])
-        # 3D side view: camera z (depth) horizontal, -y up; fitted mesh vs true joints,
-        # both centred on their pelvis (depth of a monocular fit is not what is judged).
+        # 3D side view (camera depth to the right, image up = up): fitted mesh and joints vs
+        # the true joints, each centred on its own pelvis (a monocular fit's depth is not
+        # what is judged here; a front/back flip shows as mirrored limbs).
         ax = axes[1, k]
         pv = v - r.pred[8]
         gj = r.gt - r.gt[8]
         pj = r.pred - r.pred[8]
-        ax.scatter(pv[::7, 2], -pv[::7, 1], s=0.2, c="0.6")
-        ax.scatter(gj[:, 2], -gj[:, 1], s=10, c="g", label="truth")
-        ax.scatter(pj[:, 2], -pj[:, 1], s=10, c="r", marker="x", label="fit")
+        ax.scatter(pv[::5, 2], -pv[::5, 1], s=0.3, c="0.7")
+        for i, j in BODY25_BONES:
+            ax.plot(gj[[i, j], 2], -gj[[i, j], 1], "-", color="tab:green", lw=1.2)
+            ax.plot(pj[[i, j], 2], -pj[[i, j], 1], "--", color="tab:red", lw=1.0)
+        ax.plot([], [], "-", color="tab:green", label="truth")
+        ax.plot([], [], "--", color="tab:red", label="fit")
         ax.set_aspect("equal"); ax.set_xlabel("depth (m)", fontsize=7)
-        ax.set_title(f"side view, PA-MPJPE {M.pa_mpjpe(r.pred, r.gt):.0f} mm", fontsize=7)
+        ax.set_title(f"side view; PA-MPJPE {M.pa_mpjpe(r.pred, r.gt):.0f} mm, "
+                     f"facing err {M.facing_error_deg(r.pred, r.gt):.0f} deg", fontsize=7)
         ax.tick_params(labelsize=6)
         if k == 0:
             ax.legend(fontsize=6)
@@ -616,6 +646,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 runs[m].records += r[m].records
                 runs[m].cold_ms += r[m].cold_ms
                 runs[m].warm_ms += r[m].warm_ms
+                runs[m].tracking_ms += r[m].tracking_ms
+                runs[m].fallbacks += r[m].fallbacks
             ref = r[methods[0]].records
             head_vis[a] = _mean(float(x.head_visible) for x in ref) if ref else None
         result["settings"][s] = {

@@ -10,9 +10,17 @@ evaluation. Here:
   offsets ``J_j - J_parent(j)``: one ``addmm`` gives both;
 * the kinematic chain is composed level by level (all joints of one tree depth in one batched
   matmul of 3x4 affine transforms), 8 small matmuls for SMPL instead of 23 in a per-joint loop;
-* only the landmark vertices are skinned: their shaped (and pose-corrected) rest positions are
-  again linear in beta (and in the pose feature), then linear blend skinning of those few
-  vertices only.
+  tensors are kept joint-major, ``(joints * B, 3, 4)``, so a level and its parents are
+  contiguous row blocks and each level is a single ``bmm`` (what costs here is the number of
+  autograd nodes, not arithmetic: about 60 for forward + backward);
+* only the landmark vertices are skinned, and their skinning is folded into one contraction.
+  A landmark is a fixed blend ``L`` of vertices, each skinned by weights ``W`` over the joints'
+  world transforms ``[G_j | p_j]``:
+  ``l = sum_v L_v sum_j W_vj (G_j (x_v - J_j) + p_j) = sum_j [G_j | p_j] h_j`` with
+  ``h_j = [sum_v L_v W_vj x_v - c_j J_j ; c_j]`` and ``c_j = sum_v L_v W_vj``. The rest
+  vertices ``x_v`` and joints ``J_j`` are linear in beta and in the pose-corrective feature,
+  so ``h`` is one precomputed affine map of them (one ``addmm``), and all landmarks are one
+  batched matmul with the 24 world transforms.
 
 The result equals smplx's full forward (same joints, same landmark vertices) to float rounding;
 ``test/test_forward.py`` checks 1e-5 m. ``python -m mfpm_ros.forward --bench`` prints timings.
@@ -46,7 +54,7 @@ _SKEW_BASIS[1, 6], _SKEW_BASIS[0, 7] = -1.0, 1.0
 
 
 def axis_angle_to_matrix(axis_angle: Tensor, skew_basis: Tensor | None = None) -> Tensor:
-    """Rodrigues: (...,3) axis-angle -> (...,3,3) rotation matrices.
+    """Rodrigues: (N,3) axis-angle -> (N,3,3) rotation matrices (any leading shape works too).
 
     ``R = I + sin(t)/t K + (1-cos t)/t^2 K^2`` with ``K = skew(r)`` of the *unnormalised*
     vector, so no division by the angle appears. Both coefficients are written with
@@ -55,13 +63,16 @@ def axis_angle_to_matrix(axis_angle: Tensor, skew_basis: Tensor | None = None) -
     """
     if skew_basis is None:
         skew_basis = torch.as_tensor(_SKEW_BASIS, dtype=axis_angle.dtype, device=axis_angle.device)
-    angle = torch.linalg.vector_norm(axis_angle, dim=-1, keepdim=True).unsqueeze(-1)  # (...,1,1)
-    sin_term = torch.sinc(angle / math.pi)                 # sin(t)/t
-    half = torch.sinc(angle / (2.0 * math.pi))             # sin(t/2)/(t/2)
-    cos_term = 0.5 * half * half                           # (1-cos t)/t^2
-    skew = (axis_angle @ skew_basis).unflatten(-1, (3, 3))  # (...,3,3)
-    eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device)
-    return eye + sin_term * skew + cos_term * (skew @ skew)
+    lead = axis_angle.shape[:-1]
+    flat = axis_angle.reshape(-1, 3)
+    angle = torch.linalg.vector_norm(flat, dim=-1).view(-1, 1, 1)          # (N,1,1)
+    sin_term = torch.sinc(angle / math.pi)                                 # sin(t)/t
+    half = torch.sinc(angle / (2.0 * math.pi))                             # sin(t/2)/(t/2)
+    skew = (flat @ skew_basis).view(-1, 3, 3)                              # (N,3,3)
+    eye = torch.eye(3, dtype=flat.dtype, device=flat.device)
+    rotation = torch.addcmul(eye, sin_term, skew)
+    rotation = torch.addcmul(rotation, 0.5 * half * half, torch.bmm(skew, skew))
+    return rotation.view(*lead, 3, 3)
 
 
 def kinematic_levels(parents: Sequence[int]) -> tuple[list[int], list[tuple[int, int, list[int]]]]:
@@ -95,7 +106,7 @@ class KeypointForward(torch.nn.Module):
     differentiable; the full mesh on demand (:meth:`vertices`).
 
     ``landmark_names``: which of the model's landmarks to produce, in this order (default: all,
-    in the model's order).
+    in the model's order). Runs on the model's dtype and device.
     """
 
     def __init__(self, model: BodyModel, landmark_names: Sequence[str] | None = None):
@@ -109,172 +120,202 @@ class KeypointForward(torch.nn.Module):
         self.landmark_names: tuple[str, ...] = names
         self.num_betas = model.num_betas
         self.model_name = model.name
-
-        parents = [int(p) for p in model.parents.tolist()]
-        order, levels = kinematic_levels(parents)
-        self._identity_order = order == list(range(len(order)))
-        self._levels = [(s, e, self._parent_selector(slots)) for s, e, slots in levels]
-        for i, (_, _, selector) in enumerate(self._levels):
-            if isinstance(selector, np.ndarray):
-                self.register_buffer(f"_level_slots_{i}", torch.as_tensor(selector, device=device),
-                                     persistent=False)
+        self._num_landmarks = len(names)
+        self._has_posedirs = model.posedirs is not None
+        self._model = model  # for vertices(); the mesh arrays stay in the model
+        self._mesh_cache = None
 
         def buffer(name: str, value) -> None:
             self.register_buffer(name, torch.as_tensor(value, dtype=dtype, device=device),
                                  persistent=False)
 
-        # --- shape -> rest joints and bone offsets, both linear in beta (float64 precompute)
+        parents = [int(p) for p in model.parents.tolist()]
+        order, levels = kinematic_levels(parents)
+        self._identity_order = order == list(range(len(order)))
+        self._level_sizes = [1] + [end - start for start, end, _ in levels]
+        # per level: None (the whole previous level, in order), a (first, last+1) joint range
+        # of the previous level (a view), or a list of its joint slots (an index_select)
+        self._parent_selection: list = []
+        for (start, end, slots), previous in zip(levels, self._level_sizes):
+            if slots == list(range(previous)):
+                self._parent_selection.append(None)
+            elif slots == list(range(slots[0], slots[0] + len(slots))):
+                self._parent_selection.append((slots[0], slots[0] + len(slots)))
+            else:
+                self._parent_selection.append(slots)
+        self._row_index_cache: dict[tuple[int, int], Tensor] = {}
+        order_t = torch.as_tensor(order, dtype=torch.long, device=device)
+        self.register_buffer("_order", order_t, persistent=False)
+        self.register_buffer("_inverse_order", torch.argsort(order_t), persistent=False)
+
+        # --- shape -> rest joints and bone offsets, both linear in beta (float64 precompute),
+        # chain order, laid out (2, 24, 3) = [rest joints; offsets]: offset = J - J_parent, the
+        # root's "offset" is its position
         j_regressor = model.J_regressor.detach().double().cpu()
-        v_template = model.v_template.detach().double().cpu()
-        shapedirs = model.shapedirs.detach().double().cpu()            # (V,3,NB)
-        joints_template = j_regressor @ v_template                      # (24,3)
-        joints_dirs = torch.einsum("jv,vcb->bjc", j_regressor, shapedirs)  # (NB,24,3)
-        # in chain order; bone offset = J - J_parent, the root's "offset" is its position
+        shapedirs = model.shapedirs.detach().double().cpu()                 # (V,3,NB)
+        joints_template = (j_regressor @ model.v_template.detach().double().cpu())[order]
+        joints_dirs = torch.einsum("jv,vcb->bjc", j_regressor, shapedirs)[:, order]  # (NB,24,3)
         to_parent = torch.zeros(NUM_JOINTS, NUM_JOINTS, dtype=torch.float64)
         for i, joint in enumerate(order):
             if parents[joint] >= 0:
                 to_parent[i, order.index(parents[joint])] = 1.0
-        offsets = torch.eye(NUM_JOINTS, dtype=torch.float64) - to_parent   # (24,24)
-        jt, jd = joints_template[order], joints_dirs[:, order]
-        buffer("_shape_template", torch.cat([jt, offsets @ jt]).reshape(-1))        # (2*24*3,)
-        buffer("_shape_dirs", torch.cat([jd, offsets @ jd], dim=1).reshape(self.num_betas, -1))
-        order_t = torch.as_tensor(order, dtype=torch.long, device=device)
-        self.register_buffer("_order", order_t, persistent=False)
-        self.register_buffer("_inverse_order", torch.argsort(order_t), persistent=False)
+        offsets = torch.eye(NUM_JOINTS, dtype=torch.float64) - to_parent    # (24,24)
+        shape_template = torch.stack([joints_template, offsets @ joints_template])  # (2,24,3)
+        shape_dirs = torch.stack([joints_dirs, offsets @ joints_dirs], dim=1)       # (NB,2,24,3)
+        # stored transposed, (2*24*3, 1) and (2*24*3, NB): addmm then yields (2,24,3,B),
+        # joint-major like the chain
+        buffer("_shape_template", shape_template.reshape(-1, 1))
+        buffer("_shape_dirs", shape_dirs.reshape(self.num_betas, -1).T.contiguous())
         buffer("_skew_basis", _SKEW_BASIS)
-        buffer("_bottom_row", torch.tensor([0.0, 0.0, 0.0, 1.0]).view(1, 1, 1, 4))
-        self._has_posedirs = model.posedirs is not None
+        buffer("_bottom_row", torch.tensor([0.0, 0.0, 0.0, 1.0]).view(1, 1, 4))
 
-        # --- landmark vertices: unique ids, their rest data, the landmark blend matrix
+        # --- landmarks: h = H0 + [beta; pose feature] @ H, (L, 24 joints, 4) (module docstring)
+        if names:
+            template, linear = self._landmark_map(model, names, order, joints_template,
+                                                  joints_dirs)
+            buffer("_landmark_template", template)   # (L*24*4,)
+            buffer("_landmark_dirs", linear)         # (NB[+207], L*24*4)
+
+    @staticmethod
+    def _landmark_map(model: BodyModel, names: Sequence[str], order: list[int],
+                      joints_template: Tensor, joints_dirs: Tensor) -> tuple[Tensor, Tensor]:
+        """(L*24*4,) constant and (NB[+207], L*24*4) linear part of h (module docstring), in
+        chain order, float64. joints_template (24,3) and joints_dirs (NB,24,3) in chain order."""
         ids = sorted({int(v) for n in names for v in model.landmarks[n][0]})
         slot = {v: i for i, v in enumerate(ids)}
-        blend = torch.zeros(len(names), len(ids), dtype=torch.float64)
+        blend = torch.zeros(len(names), len(ids), dtype=torch.float64)    # L: (L,M)
         for row, name in enumerate(names):
             for v, w in zip(*model.landmarks[name]):
                 blend[row, slot[int(v)]] += float(w)
         ids_t = torch.as_tensor(ids, dtype=torch.long)
-        buffer("_landmark_blend", blend)                                    # (L,M)
-        rest, dirs, weights = self._vertex_data(model, ids_t, order)
-        buffer("_landmark_rest", rest)          # (M*3,)
-        buffer("_landmark_dirs", dirs)          # (NB [+207], M*3)
-        buffer("_landmark_weights", weights)    # (M,24), chain order
-        self._num_landmark_vertices = len(ids)
-        self._model = model  # for vertices(); not a buffer (the mesh data stays in the model)
-        self._mesh_cache = None
-
-    @staticmethod
-    def _parent_selector(slots: list[int]):
-        """A level's parents as the cheapest selection of the previous level: a contiguous
-        range (a view), one shared parent (broadcast), or an index list."""
-        if len(set(slots)) == 1:
-            return slice(slots[0], slots[0] + 1)
-        if slots == list(range(slots[0], slots[0] + len(slots))):
-            return slice(slots[0], slots[0] + len(slots))
-        return np.asarray(slots, dtype=np.int64)
-
-    def _vertex_data(self, model: BodyModel, ids: Tensor, order: list[int]):
-        """Rest positions (M*3,), [shape; pose] directions (NB[+207], M*3) and chain-order
-        skinning weights (M,24) of the vertices ``ids``, in float64."""
-        rest = model.v_template.detach().double().cpu()[ids].reshape(-1)
-        dirs = model.shapedirs.detach().double().cpu()[ids]                  # (M,3,NB)
-        dirs = dirs.permute(2, 0, 1).reshape(model.num_betas, -1)           # (NB, M*3)
+        weights = model.lbs_weights.detach().double().cpu()[ids_t][:, order]   # W: (M,24)
+        rest = model.v_template.detach().double().cpu()[ids_t]                 # (M,3)
+        # linear parts of the rest vertices: (K, M, 3) for K = NB betas [+ 207 pose features]
+        dirs = model.shapedirs.detach().double().cpu()[ids_t].permute(2, 0, 1)
         if model.posedirs is not None:
-            columns = (ids[:, None] * 3 + torch.arange(3)).reshape(-1)     # x,y,z of each vertex
-            dirs = torch.cat([dirs, model.posedirs.detach().double().cpu()[:, columns]])
-        weights = model.lbs_weights.detach().double().cpu()[ids][:, order]
-        return rest, dirs, weights
+            columns = (ids_t[:, None] * 3 + torch.arange(3)).reshape(-1)
+            pose_dirs = model.posedirs.detach().double().cpu()[:, columns]
+            dirs = torch.cat([dirs, pose_dirs.view(-1, len(ids), 3)])
+        coupling = blend @ weights                                              # c: (L,24)
+        vertex_part = torch.einsum("lv,vj,vc->ljc", blend, weights, rest)
+        vertex_dirs = torch.einsum("lv,vj,kvc->kljc", blend, weights, dirs)
+        joint_dirs = torch.zeros_like(vertex_dirs)
+        joint_dirs[: joints_dirs.shape[0]] = coupling[None, :, :, None] * joints_dirs[:, None]
+        template = torch.cat([vertex_part - coupling[..., None] * joints_template[None],
+                              coupling[..., None]], dim=-1)                    # (L,24,4)
+        linear = torch.cat([vertex_dirs - joint_dirs,
+                            torch.zeros(*vertex_dirs.shape[:3], 1, dtype=torch.float64)], dim=-1)
+        return template.reshape(-1), linear.reshape(linear.shape[0], -1)
+
+    def _rows(self, level: int, slots: list[int], batch: int) -> Tensor:
+        """Row indices (n*B,) of the parent slots in a joint-major (n_prev*B, ...) block."""
+        key = (level, batch)
+        rows = self._row_index_cache.get(key)
+        if rows is None:
+            slots_t = torch.as_tensor(slots, device=self._order.device)
+            rows = (slots_t[:, None] * batch + torch.arange(batch, device=slots_t.device)).reshape(-1)
+            self._row_index_cache[key] = rows
+        return rows
 
     # --- the forward ------------------------------------------------------------------------
 
     def _pose(self, betas: Tensor, global_orient: Tensor, body_pose: Tensor):
-        """Shared by forward() and vertices(): chain-order world transforms (B,24,3,4), rest
-        joints (B,24,3), joint-order local rotations (B,24,3,3) and the (B, NB[+207]) linear
-        coefficients of the vertex rest positions."""
+        """Shared by forward() and vertices(). Returns the world transforms (24, B, 3, 4) in
+        chain order, the rest joints (24, B, 3) in chain order and the (B, NB[+207])
+        coefficients [beta; pose feature] of the linear vertex terms."""
         batch = body_pose.shape[0]
         if betas.shape[0] != batch:
             betas = betas.expand(batch, -1)
         pose = torch.cat([global_orient, body_pose], dim=1).view(batch, NUM_JOINTS, 3)
-        local_rot = axis_angle_to_matrix(pose, self._skew_basis)          # (B,24,3,3) joint order
-        shape = torch.addmm(self._shape_template, betas, self._shape_dirs)  # (B, 2*24*3)
-        rest_joints, bone_offsets = shape.view(batch, 2, NUM_JOINTS, 3).unbind(1)
-        chain_rot = local_rot if self._identity_order else local_rot[:, self._order]
-        local = torch.cat([chain_rot, bone_offsets.unsqueeze(-1)], dim=-1)  # (B,24,3,4)
-        local_h = torch.cat([local, self._bottom_row.expand(batch, NUM_JOINTS, 1, 4)], dim=-2)
+        # joint-major (24*B, 3): rows of one joint are contiguous
+        chain_pose = pose.transpose(0, 1) if self._identity_order else \
+            pose[:, self._order].transpose(0, 1)
+        rotations = axis_angle_to_matrix(chain_pose.reshape(-1, 3), self._skew_basis)  # (24B,3,3)
+        shape = torch.addmm(self._shape_template, self._shape_dirs, betas.T)   # (2*24*3, B)
+        rest_joints, bone_offsets = shape.view(2, NUM_JOINTS, 3, batch).unbind(0)  # (24,3,B)
+        local = torch.cat([rotations, bone_offsets.permute(0, 2, 1).reshape(-1, 3, 1)], dim=-1)
+        local = torch.cat([local, self._bottom_row.expand(local.shape[0], 1, 4)], dim=1)
         # root: world = local (its offset is its rest position); each level: parent @ local
-        level_world = [local[:, 0:1]]
-        for i, (start, end, selector) in enumerate(self._levels):
-            previous = level_world[-1]
-            if isinstance(selector, slice):
-                parent = previous[:, selector]
-            else:
-                parent = previous.index_select(1, getattr(self, f"_level_slots_{i}"))
-            level_world.append(parent @ local_h[:, start:end])            # (B,n,3,4)
-        world = torch.cat(level_world, dim=1)                              # (B,24,3,4)
+        level_local = local.split([n * batch for n in self._level_sizes], dim=0)
+        level_world = [level_local[0][:, :3]]                                  # (B,3,4)
+        for level, selection in enumerate(self._parent_selection):
+            parent = level_world[-1]
+            if isinstance(selection, tuple):
+                parent = parent[selection[0] * batch:selection[1] * batch]
+            elif selection is not None:
+                parent = parent.index_select(0, self._rows(level, selection, batch))
+            level_world.append(torch.bmm(parent, level_local[level + 1]))   # (n*B,3,4)
+        world = torch.cat(level_world, dim=0).view(NUM_JOINTS, batch, 3, 4)
         coefficients = betas
         if self._has_posedirs:
+            local_rot = rotations.view(NUM_JOINTS, batch, 3, 3)
+            if not self._identity_order:
+                local_rot = local_rot[self._inverse_order]
             eye = torch.eye(3, dtype=pose.dtype, device=pose.device)
-            pose_feature = (local_rot[:, 1:] - eye).reshape(batch, -1)    # (B,207) joint order
+            # smplx's pose feature: (R_j - I) of joints 1..23 in joint order, flattened
+            pose_feature = (local_rot[1:] - eye).transpose(0, 1).reshape(batch, -1)
             coefficients = torch.cat([betas, pose_feature], dim=1)
-        return world, rest_joints, coefficients
-
-    @staticmethod
-    def _skin(world: Tensor, rest_joints: Tensor, weights: Tensor, rest_points: Tensor) -> Tensor:
-        """Linear blend skinning of (B,N,3) rest points with (N,24) weights (chain order)."""
-        rotation, position = world[..., :3], world[..., 3:]                # (B,24,3,3), (B,24,3,1)
-        # joint j moves a rest point x to R_j (x - J_j) + p_j = R_j x + (p_j - R_j J_j)
-        shift = position - rotation @ rest_joints.unsqueeze(-1)           # (B,24,3,1)
-        transforms = torch.cat([rotation, shift], dim=-1).flatten(2)      # (B,24,12)
-        blended = (weights @ transforms).unflatten(-1, (3, 4))            # (B,N,3,4)
-        return (blended[..., :3] @ rest_points.unsqueeze(-1)).squeeze(-1) + blended[..., 3]
+        return world, rest_joints.permute(0, 2, 1), coefficients
 
     def forward(self, betas: Tensor, global_orient: Tensor, body_pose: Tensor,
                 transl: Tensor) -> ForwardOutput:
         """betas (B,NB) or (1,NB), global_orient (B,3), body_pose (B,69), transl (B,3)."""
         batch = body_pose.shape[0]
-        world, rest_joints, coefficients = self._pose(betas, global_orient, body_pose)
-        if not self._identity_order:
-            world_joint_order = world[:, self._inverse_order]
-        else:
-            world_joint_order = world
-        rotations = world_joint_order[..., :3]
-        joints = world_joint_order[..., 3] + transl.unsqueeze(1)
-        if self._num_landmark_vertices:
-            rest_points = torch.addmm(self._landmark_rest, coefficients, self._landmark_dirs)
-            points = self._skin(world, rest_joints, self._landmark_weights,
-                                rest_points.view(batch, -1, 3))            # (B,M,3)
-            landmarks = self._landmark_blend @ points + transl.unsqueeze(1)
+        world, _, coefficients = self._pose(betas, global_orient, body_pose)   # (24,B,3,4)
+        by_joint = world if self._identity_order else world[self._inverse_order]
+        by_joint = by_joint.transpose(0, 1)                                    # (B,24,3,4)
+        rotations = by_joint[..., :3]
+        joints = by_joint[..., 3] + transl.unsqueeze(1)
+        if self._num_landmarks:
+            h = torch.addmm(self._landmark_template, coefficients, self._landmark_dirs)
+            h = h.view(batch, self._num_landmarks, NUM_JOINTS * 4)             # (B,L,96)
+            # sum over chain joints j and the 4 columns k of world[j,b,:,k] h[b,l,j,k]
+            world_flat = world.permute(1, 0, 3, 2).reshape(batch, NUM_JOINTS * 4, 3)
+            landmarks = torch.baddbmm(transl.unsqueeze(1), h, world_flat)     # (B,L,3)
         else:
             landmarks = joints.new_zeros(batch, 0, 3)
         return ForwardOutput(joints, landmarks, rotations)
 
     def vertices(self, betas: Tensor, global_orient: Tensor, body_pose: Tensor,
                  transl: Tensor) -> Tensor:
-        """The full posed mesh (B,V,3), same conventions as forward()."""
+        """The full posed mesh (B,V,3) by linear blend skinning, same conventions as forward()."""
         if self._mesh_cache is None:
             model = self._model
-            order = self._order.tolist()
-            dirs = model.shapedirs.permute(2, 0, 1).reshape(model.num_betas, -1)
+            dirs = model.shapedirs.permute(2, 0, 1).reshape(model.num_betas, -1)  # (NB, V*3)
             if model.posedirs is not None:
                 dirs = torch.cat([dirs, model.posedirs])
             self._mesh_cache = (model.v_template.reshape(-1), dirs,
-                                model.lbs_weights[:, order].contiguous())
+                                model.lbs_weights[:, self._order.tolist()].contiguous())
         rest_flat, dirs, weights = self._mesh_cache
         batch = body_pose.shape[0]
         world, rest_joints, coefficients = self._pose(betas, global_orient, body_pose)
-        rest_points = torch.addmm(rest_flat, coefficients, dirs).view(batch, -1, 3)
-        return self._skin(world, rest_joints, weights, rest_points) + transl.unsqueeze(1)
+        rest_points = torch.addmm(rest_flat, coefficients, dirs).view(batch, -1, 3)   # (B,V,3)
+        rotation, position = world[..., :3], world[..., 3:]         # (24,B,3,3), (24,B,3,1)
+        # joint j moves a rest point x to R_j (x - J_j) + p_j = R_j x + (p_j - R_j J_j)
+        shift = position - rotation @ rest_joints.unsqueeze(-1)
+        transforms = torch.cat([rotation, shift], dim=-1).permute(1, 0, 2, 3).reshape(batch, -1, 12)
+        blended = (weights @ transforms).view(batch, -1, 3, 4)                  # (B,V,3,4)
+        posed = (blended[..., :3] @ rest_points.unsqueeze(-1)).squeeze(-1) + blended[..., 3]
+        return posed + transl.unsqueeze(1)
 
 
 # --- benchmark -----------------------------------------------------------------------------
 
-def _time_ms(fn, repeats: int) -> float:
+def _time_ms(fn, repeats: int, chunks: int = 7) -> float:
+    """Median over ``chunks`` of the mean time of ``repeats // chunks`` calls (the median
+    shrugs off a chunk slowed by other work on a shared machine)."""
+    import statistics
     import time
     for _ in range(max(3, repeats // 10)):
         fn()
-    start = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return (time.perf_counter() - start) / repeats * 1e3
+    per_chunk = max(1, repeats // chunks)
+    means = []
+    for _ in range(chunks):
+        start = time.perf_counter()
+        for _ in range(per_chunk):
+            fn()
+        means.append((time.perf_counter() - start) / per_chunk * 1e3)
+    return statistics.median(means)
 
 
 def benchmark(model: BodyModel, batch_sizes=(1, 10), threads: int = 2, repeats: int = 200

@@ -435,11 +435,14 @@ class MfpmNode(Node):
 
 
 def _startup_error(error: BaseException) -> str:
+    """One line for a parameter refused at start (rclpy's own text buries the reason)."""
+    # rclpy formats "<message>: <parameter name>"; the value error's message ends in "Reason: ..."
+    text, _, name = str(error).rpartition(": ")
     if isinstance(error, InvalidParameterValueException):
-        # rclpy's text is "Invalid parameter value (<value>) for parameter. Reason: <reason>"
-        return f"invalid parameter: {error}"
+        reason = str(text).split("Reason: ", 1)[-1]
+        return f"invalid parameter {name}: {reason}"
     if isinstance(error, InvalidParameterTypeException):
-        return f"invalid parameter type: {error}"
+        return f"invalid parameter {name}: {text} (write floats with a decimal point, e.g. 800.0)"
     return str(error)
 
 

@@ -115,7 +115,7 @@ class FrameOutput:
     stamp_ns: int
     frame_id: str
     results: list
-    markers: Any          # visualization_msgs/MarkerArray
+    markers: bytes        # visualization_msgs/MarkerArray as CDR: publish or record as is
     joints: Any           # geometry_msgs/PoseArray
     smpl: Any             # std_msgs/Float32MultiArray
     fit_ms: float
@@ -130,6 +130,7 @@ class Pipeline:
         self.stats = PipelineStats()
         self._camera_info = None        # Intrinsics from the latest CameraInfo, if any
         self._last_mesh_stamp_ns: int | None = None
+        self._rejected_at_last_report = 0
         self._load_model()
 
     def _load_model(self) -> None:
@@ -211,16 +212,23 @@ class Pipeline:
         if with_mesh:
             self._last_mesh_stamp_ns = stamp_ns
 
-        fitted = [r for r in results if r.fitted]
+        # What the builders publish (fitted, all finite) is what the counters count.
+        published = outputs.publishable(results)
         self.stats.frames_fitted += 1
-        self.stats.people_fitted += len(fitted)
-        self.stats.fit_failures += len(results) - len(fitted)
+        self.stats.people_fitted += len(published)
+        self.stats.fit_failures += len(results) - len(published)
         self.stats.fit_ms.append(fit_ms)
-        self.stats.last_energies = {f"person {r.track_id}": r.energy for r in fitted}
+        self.stats.last_energies = {f"person {r.track_id}": r.energy for r in published}
 
-        markers = outputs.build_markers(results, stamp_ns, frame_id,
-                                        faces=self.faces if with_mesh else None,
-                                        lifetime_s=s.marker_lifetime_s, with_mesh=with_mesh)
+        # A mesh (~75k points) costs ~100 ms to serialise through rclpy, so markers are encoded
+        # straight to CDR; the mesh lives until the next mesh frame so it does not flicker.
+        mesh_lifetime_s = s.marker_lifetime_s
+        if s.marker_lifetime_s > 0 and s.mesh_rate_hz > 0:
+            mesh_lifetime_s = max(s.marker_lifetime_s, 2.0 / s.mesh_rate_hz)
+        markers = outputs.build_markers_cdr(results, stamp_ns, frame_id,
+                                            faces=self.faces if with_mesh else None,
+                                            lifetime_s=s.marker_lifetime_s, with_mesh=with_mesh,
+                                            mesh_lifetime_s=mesh_lifetime_s)
         return FrameOutput(stamp_ns=stamp_ns, frame_id=frame_id, results=results,
                            markers=markers,
                            joints=outputs.build_joints(results, stamp_ns, frame_id),
@@ -241,4 +249,10 @@ class Pipeline:
         summary = self.stats.summary()
         summary["model"] = self.model_name
         summary["input_type"] = self.settings.input_type
-        return outputs.build_diagnostics(summary, stamp_ns, energies=self.stats.last_energies)
+        warning = ""
+        recent_rejects = self.stats.rejected - self._rejected_at_last_report
+        self._rejected_at_last_report = self.stats.rejected
+        if recent_rejects:
+            warning = f"{recent_rejects} malformed message(s) since the last report: {self.stats.last_rejection}"
+        return outputs.build_diagnostics(summary, stamp_ns, energies=self.stats.last_energies,
+                                         hardware_id=self.settings.camera_frame, warning=warning)

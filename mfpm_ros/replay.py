@@ -102,7 +102,6 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
            copy_input: bool = False, progress: bool = False) -> ReplaySummary:
     """Replays `bag_path` into `output`. Raises BagError for the input bag, ValueError for a
     bad option, ModelFileError for a bad model; nothing is left at `output` then."""
-    from mfpm_ros.pipeline import Pipeline, PipelineSettings
     from msg_adapters.inputs import INPUT_TYPES, AdapterError
 
     if Path(output).resolve() == Path(bag_path).resolve():
@@ -122,6 +121,9 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
                              f"({', '.join(INPUT_TYPES)})")
     elif input_type not in INPUT_TYPES:
         raise ValueError(f"--input-type {input_type} is not one of {', '.join(INPUT_TYPES)}")
+
+    # Imported only now: torch and the model load take seconds, a bad bag is refused at once.
+    from mfpm_ros.pipeline import Pipeline, PipelineSettings
 
     pipeline = Pipeline(PipelineSettings(input_type=input_type, model_path=model,
                                          publish_mesh=mesh))
@@ -197,15 +199,13 @@ def _progress(total: int, enabled: bool):
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    from mfpm_ros.body_model import ModelFileError
-
     try:
         summary = replay(args.bag, args.output, input_topic=args.input_topic,
                          input_type=args.input_type,
                          camera_info_topic=args.camera_info_topic or "/camera_info",
                          camera_info_required=args.camera_info_topic is not None, model=args.model,
                          mesh=not args.no_mesh, copy_input=args.copy_input, progress=True)
-    except (BagError, ModelFileError, ValueError) as error:
+    except (BagError, ValueError) as error:     # ModelFileError is a ValueError
         print(f"mfpm_replay: error: {error}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

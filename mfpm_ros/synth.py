@@ -312,9 +312,9 @@ def catmull_rom(knots: np.ndarray, values: np.ndarray, t: np.ndarray, *, period:
         vv = np.concatenate([v[:1], v, v[-1:]])
         tq = np.clip(t, k[0], k[-1])
     # Segment index i such that kk[i] <= tq < kk[i+1], among the interior knots.
+    # Segment i needs kk[i-1] .. kk[i+2]; the queried range is covered by i in [lo, len-3].
     lo = 1 if period is None else 2
-    hi = len(kk) - 2 - (0 if period is None else 1)
-    i = np.clip(np.searchsorted(kk, tq, side="right") - 1, lo, hi - 1)
+    i = np.clip(np.searchsorted(kk, tq, side="right") - 1, lo, len(kk) - 3)
     t0, t1 = kk[i], kk[i + 1]
     h = np.where(t1 - t0 > 0, t1 - t0, 1.0)
     u = ((tq - t0) / h)[:, None]
@@ -817,6 +817,9 @@ def corrupt(clean: np.ndarray, occluded: np.ndarray, camera: PinholeCamera, name
         out[jump, 1] += (mag * np.sin(ang))[jump]
         conf = np.where(jump, np.minimum(conf, rng.uniform(0.2, 0.6, K)), conf)
     out[:, 2] = conf
+    # A detector sees neither a point outside the image nor one behind the camera.
+    seen = ((clean[:, 0] >= 0) & (clean[:, 0] < camera.width) & (clean[:, 1] >= 0)
+            & (clean[:, 1] < camera.height) & (clean[:, 2] > 0))
     drop = rng.random(K) < cfg.drop_prob
     if cfg.occlusion:
         drop |= occluded & (rng.random(K) < cfg.occluded_drop_prob)
@@ -828,9 +831,10 @@ def corrupt(clean: np.ndarray, occluded: np.ndarray, camera: PinholeCamera, name
                 a, b = names.index(f"left_{part}"), names.index(f"right_{part}")
                 out[[a, b]] = out[[b, a]]
                 drop[[a, b]] = drop[[b, a]]
+                seen[[a, b]] = seen[[b, a]]
     inside = ((out[:, 0] >= 0) & (out[:, 0] < camera.width) & (out[:, 1] >= 0)
-              & (out[:, 1] < camera.height) & (clean[:, 2] > 0))
-    out[drop | ~inside] = 0.0
+              & (out[:, 1] < camera.height))
+    out[drop | ~inside | ~seen] = 0.0
     return out
 
 
@@ -870,10 +874,13 @@ def _person_motion(seq_name: str, action_name: str, person: int, t: np.ndarray, 
     # Walk in along a straight line, then blend into the standing action and turn.
     walk, _ = action_pose(ACTION_SPECS["Walking"], t, _rng(seed, seq_name, person, "walk"), cfg)
     stay, _ = action_pose(action, t, rng, cfg)
-    dur = 4.0
+    dur = 3.5
     w = _smoothstep((t - enter_s - dur + 0.5) / 1.0)
     euler = (1 - w)[:, None, None] * walk + w[:, None, None] * stay
-    pos = (1 - _smoothstep((t - enter_s) / dur))[:, None] * entry[None]
+    # Walk in at full speed and slow down to a stop (ease-out): the entrant crosses the image
+    # border soon after entering the scene.
+    u = np.clip((t - enter_s) / dur, 0.0, 1.0)
+    pos = ((1 - u) ** 2)[:, None] * entry[None]
     walk_heading = np.degrees(np.arctan2(-entry[0], -entry[1]))
     turn = (final_heading - walk_heading + 180.0) % 360.0 - 180.0     # the short way round
     return euler, walk_heading + w * turn, pos
@@ -925,7 +932,14 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
         fit_cam = dataclasses.replace(cam, fx=cam.fx * focal_factor, fy=cam.fy * focal_factor)
 
     # Where people stand (world y up; person 1 starts facing +z at the origin's action centre).
-    extent = 1.5 if demo else 0.6 * (people - 1)
+    # Extra camera distance so that everyone stays in view: a walking loop reaches 1.8 m
+    # from its centre, side-by-side loops are 3 m apart.
+    if demo:
+        extent = 1.8
+    elif ACTION_SPECS[name].locomotion == "circle":
+        extent = 1.8 + 1.6 * (people - 1)
+    else:
+        extent = 0.6 * (people - 1)
     R_cw, c_w = _camera_pose(srng, scene, view_deg, np.zeros(2), extent)
     across = R_cw[0][[0, 2]] / np.linalg.norm(R_cw[0][[0, 2]])       # image right, on the ground
     toward = -R_cw[2][[0, 2]] / np.linalg.norm(R_cw[2][[0, 2]])      # towards the camera
@@ -940,7 +954,7 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
                 # right image border (truncated keypoints on the way in).
                 slots.append((2.3 + 0.9 * (p - 1)) * across + 0.5 * toward)
                 enters.append(4.0 + 2.0 * (p - 1))
-                entries.append(across * 4.5 + srng.normal(0, 0.2, 2))
+                entries.append(across * 3.0 + srng.normal(0, 0.2, 2))
         else:
             actions.append(name)
             spacing = scene.person_spacing_m * (2.2 if ACTION_SPECS[name].locomotion == "circle" else 1.0)

@@ -149,7 +149,8 @@ def to_frame(input_type: str, msg, *, layout: str | None = None,
     layout: the keypoint layout for messages that do not define one (float32_multiarray,
         pose_array): a layout name, or None / '' / 'auto' to infer it from the keypoint count.
         Messages that define their layout (yolo: coco17, hri_skeleton2d: coco18, openpose_ros:
-        body25, openpose_ros2: by count) ignore it, so one node setting fits every input.
+        body25, openpose_ros2: by count) ignore it, so one node setting fits every input (an
+        unknown name is still refused).
     image_size: (width, height) in pixels; needed by hri_skeleton2d, whose coordinates are
         normalised to [0, 1]; ignored by the others.
     Raises AdapterError (field path first) for anything malformed, and nothing else.
@@ -362,8 +363,11 @@ def _from_pose_array(msg, requested, _image_size) -> KeypointFrame:
 
     K comes from `layout` if given (len(poses) must be a multiple of it). Otherwise K is the one
     layout size among 25, 17, 18 that divides len(poses); when none or several divide it (e.g.
-    306 = 18 x 17 = 17 x 18, 450 = 25 x 18 = 18 x 25) or there are no poses at all, the layout
-    cannot be inferred and the message is refused: set the layout.
+    306 = 18 x 17 = 17 x 18, 450 = 25 x 18 = 18 x 25) the layout cannot be inferred and the
+    message is refused: set the layout. No poses at all is a frame with nobody in it (a detector
+    that sees no one publishes that): it converts, with layout body25 when none was given, since
+    with no points the layout means nothing, and refusing it would count every empty frame as
+    malformed and keep stale bodies on screen.
     """
     stamp_ns, frame_id = _header(_attr(msg, "header"), "header")
     poses = _sequence(_attr(msg, "poses"), "poses")
@@ -374,8 +378,10 @@ def _from_pose_array(msg, requested, _image_size) -> KeypointFrame:
             raise AdapterError("poses", f"{total} poses is not a whole number of {requested} "
                                         f"people ({count} keypoints each)")
         layout = requested
+    elif total == 0:
+        layout, count = "body25", LAYOUT_SIZES["body25"]
     else:
-        fitting = [name for name, size in LAYOUT_SIZES.items() if total and total % size == 0]
+        fitting = [name for name, size in LAYOUT_SIZES.items() if total % size == 0]
         if len(fitting) != 1:
             why = "none" if not fitting else " and ".join(fitting)
             raise AdapterError("poses", f"{total} poses: layout cannot be inferred ({why} of "

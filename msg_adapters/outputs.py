@@ -5,15 +5,20 @@ camera optical frame, BODY_25 order; joint_rotations (25, 3, 3) global rotations
 global_orient (3,), body_pose (69,), transl (3,); vertices (V, 3) or None; track_id int or None;
 energy dict[str, float].
 
-Only people that are published are the `publishable` ones: fitted and with every array finite
+The people published are the `publishable` ones: fitted and with every array finite
 (and within float32 range, since the SMPL parameters go out as float32). All builders apply the
 same rule, so the markers, joints and parameters of one frame always describe the same people,
 and no builder can emit a NaN (each asserts it on the arrays it sends).
 
 Only the generated message modules are imported (no rclpy): the results are plain message
-objects, ready for Publisher.publish or rclpy.serialization. `build_markers_cdr` returns the same
-MarkerArray already CDR-serialised, built with numpy: the mesh marker (tens of thousands of
-geometry_msgs/Point) costs ~100x less that way, and `Publisher.publish(bytes)` sends it as is.
+objects, ready for Publisher.publish or rclpy.serialization.
+
+Cost of the mesh marker (the open model: 24,724 triangles = 74,172 points; 2-core Xeon, median
+of 15, measured while other jobs ran): Point(x=, y=, z=) per triangle corner 240 ms; this module's
+build_markers 17 ms (one Point per vertex, shared by its triangles, created through the slots),
+but rclpy then spends ~90-110 ms serialising those Points on every publish. `build_markers_cdr`
+writes the same MarkerArray straight to CDR with numpy in 3-7 ms, and `Publisher.publish(bytes)`
+or an MCAP writer takes the bytes as they are: use it for the mesh.
 """
 from __future__ import annotations
 
@@ -157,6 +162,11 @@ def _lifetime(lifetime_s) -> tuple[int, int]:
     return total_ns // 1_000_000_000, total_ns % 1_000_000_000
 
 
+def _lifetimes(lifetime_s, mesh_lifetime_s) -> tuple[tuple[int, int], tuple[int, int]]:
+    """(joints and skeleton, mesh) lifetimes as (sec, nanosec)."""
+    return _lifetime(lifetime_s), _lifetime(lifetime_s if mesh_lifetime_s is None else mesh_lifetime_s)
+
+
 def _header(stamp_ns, frame_id: str) -> Header:
     sec, nanosec = _stamp(stamp_ns)
     return Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=str(frame_id))
@@ -248,18 +258,20 @@ def _spec_points(spec: _MarkerSpec) -> list:
 
 
 def build_markers(results, stamp_ns: int, frame_id: str, faces, lifetime_s: float,
-                  with_mesh: bool) -> MarkerArray:
+                  with_mesh: bool, mesh_lifetime_s: float | None = None) -> MarkerArray:
     """visualization_msgs/MarkerArray for RViz / Foxglove.
 
     Per published person (see `publishable`), in the input's header: `joints` SPHERE_LIST of the
     25 joints, `skeleton` LINE_LIST of BODY25_BONES, and when with_mesh and both faces (F, 3) and
     the result's vertices (V, 3) are given, `mesh` TRIANGLE_LIST (3F points, one colour). The
     marker id is the track's (`marker_id`), the colour the track's (`track_colour`), and every
-    marker has `lifetime` lifetime_s (0 = forever) so a person who left disappears. With nobody
+    marker has `lifetime` lifetime_s (0 = forever) so a person who left disappears; the mesh,
+    sent less often than the joints, may live longer (mesh_lifetime_s, default lifetime_s) so
+    it does not flicker between mesh frames. With nobody
     to publish the array holds one DELETEALL marker (empty namespace: every namespace).
     """
     sec, nanosec = _stamp(stamp_ns)
-    life_sec, life_nanosec = _lifetime(lifetime_s)
+    lifetimes = _lifetimes(lifetime_s, mesh_lifetime_s)
     frame_id = str(frame_id)
     markers = []
     for spec in _marker_specs(results, faces, with_mesh):
@@ -273,6 +285,7 @@ def build_markers(results, stamp_ns: int, frame_id: str, faces, lifetime_s: floa
         marker.color = ColorRGBA(r=float(spec.colour[0]), g=float(spec.colour[1]),
                                  b=float(spec.colour[2]), a=float(spec.colour[3]))
         if spec.action != Marker.DELETEALL:
+            life_sec, life_nanosec = lifetimes[spec.ns == NS_MESH]
             marker.lifetime = Duration(sec=life_sec, nanosec=life_nanosec)
         marker.points = _spec_points(spec)
         markers.append(marker)
@@ -333,17 +346,18 @@ _MARKER_FIELDS = ("header", "ns", "id", "type", "action", "pose", "scale", "colo
 
 
 def build_markers_cdr(results, stamp_ns: int, frame_id: str, faces, lifetime_s: float,
-                      with_mesh: bool) -> bytes:
+                      with_mesh: bool, mesh_lifetime_s: float | None = None) -> bytes:
     """The same MarkerArray as build_markers, serialised to CDR without creating any Point
     object, for Publisher.publish(bytes) and for MCAP writers. rclpy deserialises it to a
     message equal to build_markers'; the bytes equal rclpy.serialization.serialize_message's
-    except for alignment padding, which we write as zeros and rclpy leaves undefined. Raises RuntimeError when the installed
-    visualization_msgs/Marker is not the definition this encoder was written for."""
+    except for alignment padding, which we write as zeros and rclpy leaves undefined.
+    Raises RuntimeError when the installed visualization_msgs/Marker is not the definition
+    this encoder was written for."""
     if tuple(Marker.get_fields_and_field_types()) != _MARKER_FIELDS:
         raise RuntimeError("visualization_msgs/Marker differs from the Jazzy definition that "
                            "build_markers_cdr encodes; use build_markers")
     sec, nanosec = _stamp(stamp_ns)
-    life_sec, life_nanosec = _lifetime(lifetime_s)
+    lifetimes = _lifetimes(lifetime_s, mesh_lifetime_s)
     frame_id = str(frame_id)
     specs = _marker_specs(results, faces, with_mesh)
     cdr = _CdrWriter()
@@ -360,6 +374,7 @@ def build_markers_cdr(results, stamp_ns: int, frame_id: str, faces, lifetime_s: 
         cdr.float64s(tuple(float(v) for v in spec.scale))
         cdr.float32s(tuple(float(v) for v in spec.colour))
         if spec.action != Marker.DELETEALL:
+            life_sec, life_nanosec = lifetimes[spec.ns == NS_MESH]
             cdr.int32(life_sec)
             cdr.uint32(life_nanosec)
         else:

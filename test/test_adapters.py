@@ -24,7 +24,7 @@ from mcap.writer import Writer as McapWriter
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer
 from rclpy.serialization import serialize_message
-from std_msgs.msg import Float32MultiArray, Header, MultiArrayDimension
+from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
 from msg_adapters import inputs
 from msg_adapters.inputs import (COCO18_NAMES, INPUT_TYPES, LAYOUT_SIZES, AdapterError,
@@ -376,7 +376,7 @@ def test_pose_array_infers_the_one_layout_that_divides(poses, layout):
     assert frame.layout == layout and frame.keypoints.shape == truth.shape
 
 
-@pytest.mark.parametrize("poses", [0, 306, 450, 20, 7])   # 306 = 17*18, 450 = 18*25
+@pytest.mark.parametrize("poses", [306, 450, 20, 7])   # 306 = 17*18, 450 = 18*25
 def test_pose_array_without_a_unique_layout_is_refused(poses):
     truth = random_keypoints(np.random.default_rng(5), 1, poses)
     message = pose_array_rclpy(pose_array_dict(truth, STAMP_NS, FRAME))
@@ -393,8 +393,14 @@ def test_pose_array_with_a_layout_argument():
     with pytest.raises(AdapterError, match="^poses: "):
         to_frame("pose_array", message, layout="body25")
     empty = to_frame("pose_array", pose_array_rclpy(pose_array_dict(np.zeros((0, 25, 3)), 1, "c")),
-                     layout="body25")
-    assert empty.keypoints.shape == (0, 25, 3)
+                     layout="coco17")
+    assert empty.keypoints.shape == (0, 17, 3) and empty.layout == "coco17"
+
+
+def test_pose_array_with_nobody_converts_without_a_layout():
+    frame = to_frame("pose_array", pose_array_rclpy(pose_array_dict(np.zeros((0, 25, 3)), 9, "c")))
+    assert frame.keypoints.shape == (0, 25, 3) and frame.layout == "body25"
+    assert (frame.stamp_ns, frame.frame_id) == (9, "c")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -571,3 +577,6 @@ def test_layouts_agree_with_mfpm_ros_keypoints():
     assert tuple(keypoints.LAYOUTS["coco18"]) == COCO18_NAMES
     for name in inputs.HRI_SKELETON2D_NAMES:
         assert name in keypoints.LAYOUTS["coco18"]
+    # the marker skeleton (kept in msg_adapters to stay free of torch) is the project's skeleton
+    from msg_adapters.outputs import BODY25_BONES
+    assert set(BODY25_BONES) == set(keypoints.BODY25_BONES)

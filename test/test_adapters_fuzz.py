@@ -18,15 +18,15 @@ import math
 import re
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from msg_adapters.inputs import LAYOUT_SIZES, AdapterError, KeypointFrame, message_type_name, to_frame
 from test_adapters import (as_namespace, float32_multiarray_rclpy, mcap_round_trip,
                            pose_array_rclpy)
 
-FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-ROUND_TRIP = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+ROUND_TRIP = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 # Top-level fields each message type has; an error must name a path under one of them.
 TOP_FIELDS = {
@@ -52,9 +52,12 @@ def check(input_type: str, message, **arguments) -> tuple:
             assert PATH.match(field), str(error)
             root = re.match(r"[a-z_]+", field).group(0)
             assert root in TOP_FIELDS[input_type], str(error)
+        # --hypothesis-show-statistics lists how often each field was blamed
+        event(f"error {re.sub(r'[0-9]+', 'N', field)}")
         return ("error", field)
     assert isinstance(frame, KeypointFrame)
     keypoints = frame.keypoints
+    event(f"converted {frame.layout}, {'some' if len(keypoints) else 'no'} people")
     assert isinstance(keypoints, np.ndarray) and keypoints.dtype == np.float64
     assert keypoints.ndim == 3 and keypoints.shape[1:] == (LAYOUT_SIZES[frame.layout], 3)
     assert np.isfinite(keypoints).all()
@@ -79,19 +82,30 @@ pixels = st.one_of(st.floats(-100, 4000), wide_floats, st.sampled_from([1e6, -1e
 pixels32 = st.one_of(st.floats(-128, 4096, width=32), f32_floats)
 hostile = st.one_of(st.none(), st.text(max_size=3), st.booleans(), st.integers(-2**70, 2**70),
                     st.lists(st.integers(0, 3), max_size=2), st.builds(dict), wide_floats)
-layouts = st.sampled_from([None, "", "auto", "body25", "coco17", "coco18", "mpii", 25])
-counts = st.one_of(st.sampled_from([17, 18, 25]), st.integers(0, 30))
+
+
+def mostly(usual, unusual, unusual_percent: int = 20):
+    """`usual` most of the time, `unusual` about unusual_percent % of draws, so that most
+    messages get far enough to reach the conversion code and some are hostile at each step."""
+    # 0, the value hypothesis shrinks towards, is a usual draw: failures shrink to plain messages
+    return st.integers(0, 99).flatmap(lambda roll: unusual if roll >= 100 - unusual_percent else usual)
+
+
+layouts = mostly(st.sampled_from([None, "auto", "body25", "coco17", "coco18"]),
+                 st.sampled_from(["", "mpii", 25, None]), 10)
+counts = mostly(st.sampled_from([17, 18, 25]), st.integers(0, 30))
 
 
 def stamps(valid_only: bool = False):
     """Header dicts; with valid_only the values fit builtin_interfaces/Time's types (so they can
     be encoded into an MCAP), though they may still be out of the adapter's range."""
     sec = st.integers(-2**31, 2**31 - 1)
-    nanosec = st.integers(0, 2**32 - 1)
+    nanosec = mostly(st.integers(0, 999_999_999), st.integers(0, 2**32 - 1), 10)
+    frame_id = st.text(max_size=8)
     if not valid_only:
-        sec = st.one_of(sec, st.integers(-2**40, 2**40), wide_floats, hostile)
-        nanosec = st.one_of(nanosec, st.integers(-5, 2**33), wide_floats, hostile)
-    frame_id = st.text(max_size=8) if valid_only else st.one_of(st.text(max_size=8), hostile)
+        sec = mostly(sec, st.one_of(st.integers(-2**40, 2**40), wide_floats, hostile), 5)
+        nanosec = mostly(nanosec, st.one_of(st.integers(-5, 2**33), wide_floats, hostile), 5)
+        frame_id = mostly(frame_id, hostile, 5)
     return st.fixed_dictionaries({"stamp": st.fixed_dictionaries({"sec": sec, "nanosec": nanosec}),
                                   "frame_id": frame_id})
 
@@ -128,9 +142,9 @@ def corrupted(draw, message: dict):
 
 
 def maybe_corrupted(message_strategy):
-    """Mostly well-typed messages, a third with one field corrupted."""
+    """Mostly well-typed messages, about 30 % with one field corrupted."""
     return message_strategy.flatmap(
-        lambda m: st.one_of(st.just(m), st.just(m), corrupted(m)))
+        lambda m: mostly(st.just(m), corrupted(m), 30))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -140,7 +154,7 @@ def maybe_corrupted(message_strategy):
 def float32_multiarrays(draw, valid_only: bool = False):
     people = draw(st.integers(0, 3))
     count = draw(counts)
-    channels = draw(st.sampled_from([3, 3, 3, 2, 4]))
+    channels = draw(mostly(st.just(3), st.sampled_from([0, 2, 4]), 10))
     point_stride = draw(st.sampled_from(["dense", "padded", "zero", "random"]))
     if point_stride == "dense":
         strides = [people * count * channels, count * channels, channels]
@@ -151,21 +165,21 @@ def float32_multiarrays(draw, valid_only: bool = False):
         strides = [0, 0, 0]
     else:
         strides = [draw(st.integers(0, 200)) for _ in range(3)]
-    labels = draw(st.sampled_from([("person", "keypoint", "channel"), ("", "", ""),
-                                   ("keypoint", "person", "channel"), ("a", "b", "c")]))
+    labels = draw(mostly(st.sampled_from([("person", "keypoint", "channel"), ("", "", "")]),
+                         st.sampled_from([("keypoint", "person", "channel"), ("a", "b", "c")]), 10))
     dims = [{"label": label, "size": size, "stride": stride}
             for label, size, stride in zip(labels, [people, count, channels], strides)]
     # missing or extra layout.dim entries
-    shape_change = draw(st.sampled_from(["keep"] * 6 + ["drop", "extra", "none"]))
+    shape_change = draw(mostly(st.just("keep"), st.sampled_from(["drop", "extra", "none"]), 15))
     if shape_change == "drop":
         dims.pop(draw(st.integers(0, 2)))
     elif shape_change == "extra":
         dims.append({"label": "extra", "size": draw(st.integers(0, 4)), "stride": draw(st.integers(0, 4))})
     elif shape_change == "none":
         dims = []
-    offset = draw(st.sampled_from([0, 0, 0, 1, 5]))
+    offset = draw(mostly(st.just(0), st.sampled_from([1, 5]), 30))
     needed = offset + max(people, 0) * max(strides[1], count * channels)
-    length = draw(st.sampled_from([needed, needed, needed, max(needed - 1, 0), needed + 1, 0]))
+    length = draw(mostly(st.just(needed), st.sampled_from([max(needed - 1, 0), needed + 1, 0]), 15))
     values = st.one_of(pixels32, confidences.map(lambda c: float(np.float32(c))))
     data = draw(st.lists(values, min_size=length, max_size=length))
     return {"layout": {"dim": dims, "data_offset": offset}, "data": data}
@@ -173,7 +187,8 @@ def float32_multiarrays(draw, valid_only: bool = False):
 
 @st.composite
 def pose_arrays(draw, valid_only: bool = False):
-    total = draw(st.one_of(st.sampled_from([0, 17, 18, 25, 34, 36, 50, 306]), st.integers(0, 60)))
+    total = draw(mostly(st.sampled_from([17, 18, 25, 34, 36, 50, 75]),
+                        st.one_of(st.sampled_from([0, 306, 450]), st.integers(0, 60)), 30))
     values = draw(st.lists(st.tuples(pixels, pixels, confidences), min_size=total, max_size=total))
     poses = [{"position": {"x": x, "y": y, "z": c}, "orientation": {"w": 1.0}} for x, y, c in values]
     return {"header": draw(stamps(valid_only)), "poses": poses}
@@ -183,9 +198,13 @@ def pose_arrays(draw, valid_only: bool = False):
 def yolo_arrays(draw, valid_only: bool = False):
     detections = []
     for _ in range(draw(st.integers(0, 3))):
-        points = [{"id": draw(st.one_of(st.integers(1, 17), st.integers(-2, 20))),
-                   "point": {"x": draw(pixels), "y": draw(pixels)}, "score": draw(confidences)}
-                  for _ in range(draw(st.integers(0, 20)))]
+        # yolo_ros sends each id at most once, in any order; sometimes add a bad or repeated id
+        ids = draw(st.lists(st.integers(1, 17), unique=True, max_size=17))
+        if ids and draw(st.integers(0, 9)) == 0:
+            ids.insert(draw(st.integers(0, len(ids))),
+                       draw(st.one_of(st.sampled_from(ids), st.integers(-2, 20))))
+        points = [{"id": number, "point": {"x": draw(pixels), "y": draw(pixels)},
+                   "score": draw(confidences)} for number in ids]
         detections.append({"id": draw(st.sampled_from(["", "1", "2", "person-7"])),
                            "keypoints": {"data": points}})
     return {"header": draw(stamps(valid_only)), "detections": detections}
@@ -193,7 +212,7 @@ def yolo_arrays(draw, valid_only: bool = False):
 
 @st.composite
 def hri_skeletons(draw, valid_only: bool = False):
-    size = draw(st.sampled_from([18, 18, 18, 0, 17, 19]))
+    size = draw(mostly(st.just(18), st.sampled_from([0, 17, 19]), 10))
     normalised = st.one_of(st.floats(-0.25, 1.25, width=32), f32_floats)
     skeleton = [{"x": draw(normalised), "y": draw(normalised),
                  "c": draw(confidences.map(lambda c: float(np.float32(c))))} for _ in range(size)]
@@ -204,7 +223,7 @@ def hri_skeletons(draw, valid_only: bool = False):
 def openpose_ros_lists(draw, valid_only: bool = False):
     humans = []
     for _ in range(draw(st.integers(0, 3))):
-        size = draw(st.sampled_from([25, 25, 25, 24, 26, 0]))
+        size = draw(mostly(st.just(25), st.sampled_from([0, 24, 26]), 10))
         humans.append({"body_key_points_with_prob": [
             {"x": draw(pixels), "y": draw(pixels), "prob": draw(confidences)} for _ in range(size)]})
     return {"header": draw(stamps(valid_only)), "image_header": draw(stamps(valid_only)),
@@ -215,15 +234,15 @@ def openpose_ros_lists(draw, valid_only: bool = False):
 def openpose_ros2_lists(draw, valid_only: bool = False):
     people = []
     for _ in range(draw(st.integers(0, 3))):
-        size = draw(st.sampled_from([25, 25, 18, 17, 0]))
+        size = draw(mostly(st.sampled_from([25, 18]), st.sampled_from([0, 17]), 10))
         people.append({"pose_key_points": [
             {"x": draw(pixels32), "y": draw(pixels32),
              "score": draw(confidences.map(lambda c: float(np.float32(c))))} for _ in range(size)]})
     return {"header": draw(stamps(valid_only)), "pose_key_points_list": people}
 
 
-image_sizes = st.one_of(st.tuples(st.floats(1, 8000), st.floats(1, 8000)), st.none(),
-                        st.tuples(wide_floats, wide_floats), hostile)
+image_sizes = mostly(st.tuples(st.floats(1, 8000), st.floats(1, 8000)),
+                     st.one_of(st.none(), st.tuples(wide_floats, wide_floats), hostile), 15)
 
 
 # ---------------------------------------------------------------------------------------------

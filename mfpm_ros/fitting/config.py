@@ -103,6 +103,12 @@ class FitConfig:
     # --- LM details ---------------------------------------------------------------------------------
     lm_initial_damping: float = 1e-3    # Marquardt's lambda on diag(J^T J) [measured]
     lm_rel_tol: float = 1e-5            # stop a person when the cost falls by less than this
+    # Trust region of one LM step: no rotation component changes by more than this (rad), no
+    # beta by more than lm_max_step_beta; the range limits and the interpenetration term are
+    # flat inside and steep outside, and an unbounded Gauss-Newton step through them is mostly
+    # rejected [measured: fewer rejected steps, same optimum].
+    lm_max_step_rad: float = 0.5
+    lm_max_step_beta: float = 1.0
     lbfgs_iterations_factor: int = 3    # when optimizer='lbfgs': max_iter = factor * LM budget
     adam_lr: float = 0.02               # when optimizer='adam' (per-step budget x 10)
 

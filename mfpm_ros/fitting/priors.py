@@ -149,8 +149,9 @@ class GMMPrior:
     """SMPLify's max-mixture: energy ``min_k 0.5 (theta - mu_k)^T P_k (theta - mu_k) + c_k``.
 
     means (K,69), chol (K,69,69) with ``P_k = chol_k chol_k^T`` (P = inverse covariance),
-    const (K,) = ``-log w_k + 0.5 (log det Sigma_k - min_k log det Sigma_k)`` (SMPLify's
-    normalised mixture weights, SPIN's ``nll_weights``; the common (2 pi)^(69/2) drops out).
+    const (K,) = ``-log w_k + 0.5 log det Sigma_k`` minus its minimum over k (SMPLify's
+    normalised mixture weights, SPIN's ``nll_weights``; constants common to all components,
+    such as (2 pi)^(69/2), do not change which component is best and are dropped).
     """
     path: str
     means: Tensor
@@ -209,25 +210,24 @@ def load_gmm(path: str | Path) -> GMMPrior:
         raise ModelFileError(f"{path}: a GMM covariance is not positive definite") from None
     if (sign <= 0).any() or not np.isfinite(chol).all():
         raise ModelFileError(f"{path}: a GMM covariance is not positive definite")
-    const = -np.log(weights / weights.sum()) + 0.5 * (logdet - logdet.min())
+    const = -np.log(weights / weights.sum()) + 0.5 * logdet
+    const = const - const.min()              # >= 0, so it can be a residual's square
     as_t = lambda a: torch.as_tensor(a, dtype=torch.float64)  # noqa: E731
     return GMMPrior(str(path), as_t(means), as_t(chol), as_t(const))
 
 
-def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float) -> tuple[Tensor, Tensor]:
-    """Max-mixture residuals of the best component per sample.
-
-    body_pose (..., 69) -> (residuals (..., 69) = ``weight sqrt(0.5) chol_k^T (theta - mu_k)``,
-    constant (...) = ``weight^2 c_k``), k the component of lowest energy. The constant does not
-    change the gradient; it is added to the reported energy.
-    """
+def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float) -> Tensor:
+    """Max-mixture residuals of the best component k per sample (SMPLify's
+    ``MaxMixtureCompleteWrapper``): body_pose (..., 69) -> (..., 70) =
+    ``[weight sqrt(0.5) chol_k^T (theta - mu_k), weight sqrt(c_k)]``, so the energy is
+    ``weight^2 (0.5 Mahalanobis_k + c_k)`` with ``c_k >= 0`` (see :class:`GMMPrior`)."""
     diff = body_pose.unsqueeze(-2) - gmm.means                              # (...,K,69)
     whitened = torch.einsum("...ki,kij->...kj", diff, gmm.chol)           # (...,K,69)
     energy = 0.5 * (whitened * whitened).sum(-1) + gmm.const              # (...,K)
     best = energy.argmin(-1, keepdim=True)                                 # (...,1)
     chosen = torch.take_along_dim(whitened, best.unsqueeze(-1), dim=-2).squeeze(-2)
-    const = torch.take_along_dim(gmm.const.expand_as(energy), best, dim=-1).squeeze(-1)
-    return (weight * math.sqrt(0.5)) * chosen, (weight * weight) * const
+    const = torch.take_along_dim(gmm.const.expand_as(energy), best, dim=-1)  # (...,1)
+    return weight * torch.cat([math.sqrt(0.5) * chosen, const.sqrt()], dim=-1)
 
 
 # --- shape prior ------------------------------------------------------------------------------

@@ -1,0 +1,451 @@
+"""Fitter: MFPM fits of all people of one frame, batched; never raises for bad detections.
+
+``Fitter(model, config, gmm_path).fit(keypoints (P,K,3), layout, camera, init=..., with_vertices)``
+returns one :class:`FitResult` per person, in input order. Keypoints with confidence at or below
+``config.min_confidence``, NaN/inf coordinates or outside the image are ignored. A person with
+too few usable torso points (or a degenerate torso) is returned ``fitted=False`` with the
+reason, all arrays zero (finite: nothing NaN ever leaves the fitter). The fit is deterministic:
+no random numbers, a fixed iteration schedule, per-person convergence.
+
+Internally everything runs in float64 on a float64 copy of the model (the forward is dominated
+by per-operation overhead, so float64 costs little and keeps finite-difference Jacobians and
+1e6-pixel coordinates accurate).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..body_model import SMPL_JOINT_NAMES, BodyModel
+from ..forward import KeypointForward
+from ..keypoints import (END_POINTS, HEAD_POINTS, LAYOUTS, TORSO_POINTS, keypoint_mask,
+                         keypoint_regressor, keypoint_rotation_joints)
+from . import energy as E
+from . import priors as Pr
+from . import stages as S
+from .camera import Camera
+from .config import FitConfig
+from .objective import (BETAS, NUM_PARAMS, ORIENT, POSE, TRANSL, FrameTargets, Objective,
+                        pose_index)
+
+NUM_BETAS = 10
+HEAD_JOINTS = ("neck", "head")
+# Joints the keypoints of a layout cannot see (wrists and hands: BODY_25/COCO have no hand
+# points) are found numerically per layout and kept at zero; neck and head move in stage 4.
+
+
+@dataclass
+class FitResult:
+    """One person's fit (see CONTRACTS.md). Arrays are float64; all finite."""
+    fitted: bool
+    reason: str                      # '' when fitted
+    betas: np.ndarray                # (10,)
+    global_orient: np.ndarray        # (3,) axis-angle, camera optical frame
+    body_pose: np.ndarray            # (69,) axis-angle, SMPL order
+    transl: np.ndarray               # (3,) metres, camera optical frame
+    joints3d: np.ndarray             # (25,3) BODY_25 order, metres, camera optical frame
+    joint_rotations: np.ndarray      # (25,3,3) global rotation per BODY_25 keypoint
+    energy: dict[str, float] = field(default_factory=dict)
+    timing_ms: dict[str, float] = field(default_factory=dict)
+    iterations: dict[str, int] = field(default_factory=dict)
+    vertices: np.ndarray | None = None   # (V,3) surface vertices, only when asked
+    track_id: int | None = None
+
+    @classmethod
+    def not_fitted(cls, reason: str) -> "FitResult":
+        return cls(fitted=False, reason=reason, betas=np.zeros(10), global_orient=np.zeros(3),
+                   body_pose=np.zeros(69), transl=np.zeros(3), joints3d=np.zeros((25, 3)),
+                   joint_rotations=np.tile(np.eye(3), (25, 1, 1)))
+
+    def params(self) -> np.ndarray:
+        """(85,) = betas, global_orient, body_pose, transl."""
+        return np.concatenate([self.betas, self.global_orient, self.body_pose, self.transl])
+
+
+@dataclass
+class LayoutInfo:
+    """Everything the stages need to know about one keypoint layout on this model."""
+    name: str
+    names: tuple[str, ...]
+    regressor: torch.Tensor          # (K, 24+L) float64
+    producible: np.ndarray           # (K,) bool: the model has this keypoint
+    torso_rows: np.ndarray           # (4,) left_shoulder, right_shoulder, left_hip, right_hip
+    body_rows_t: torch.Tensor        # E_B keypoints: everything but the head points
+    head_rows_t: torch.Tensor        # E_H keypoints: the head points this layout has
+    end_rows_t: torch.Tensor         # E_o keypoints: wrists, ankles
+    torso_rows_t: torch.Tensor
+    body_free: torch.Tensor          # parameter indices moved in stage 3
+    head_free: torch.Tensor          # parameter indices moved in stage 4
+    rest_keypoints: np.ndarray       # (K,3) neutral pose, mean shape, no global transform
+    rest_root: np.ndarray            # (3,) pelvis in that pose
+    rest_torso_centre: np.ndarray    # (3,) mean of mid-shoulders and mid-hips
+    shoulder_width: float            # m, 3D, neutral pose
+    hip_width: float
+    torso_height: float              # mid-shoulders to mid-hips
+
+
+def _model_as_float64(model: BodyModel, device) -> BodyModel:
+    """A float64 copy of the model's tensors (the model given may be float32)."""
+    changes = {}
+    for f in dataclasses.fields(model):
+        value = getattr(model, f.name)
+        if isinstance(value, torch.Tensor):
+            changes[f.name] = value.detach().to(device=device,
+                                                dtype=torch.float64 if value.is_floating_point()
+                                                else value.dtype)
+    return dataclasses.replace(model, **changes)
+
+
+def _finite_params(result) -> bool:
+    try:
+        p = result.params()
+    except Exception:  # noqa: BLE001 - a caller's odd object: treat as no init
+        return False
+    return p.shape == (NUM_PARAMS,) and bool(np.isfinite(p).all())
+
+
+class Fitter:
+    """The MFPM optimiser for one body model (see module docstring).
+
+    ``config`` may be replaced between calls (the node does so when parameters change).
+    ``gmm_path``: SMPLify's ``gmm_08.pkl`` (or any mixture in its layout) as the pose prior;
+    None uses the built-in range + neutral prior. A bad GMM file raises ``ModelFileError``.
+    """
+
+    def __init__(self, model: BodyModel, config: FitConfig | None = None,
+                 gmm_path: str | None = None, device: str = "cpu") -> None:
+        self.model = model
+        self.config = config if config is not None else FitConfig()
+        self.device = torch.device(device)
+        self.model64 = _model_as_float64(model, self.device)
+        self.forward = KeypointForward(self.model64)
+        self.landmark_names = self.forward.landmark_names
+        self.gmm = Pr.load_gmm(gmm_path).to(torch.float64, self.device) if gmm_path else None
+        self.spheres = Pr.build_spheres(self.model64).to(torch.float64, self.device)
+        lo, hi = Pr.range_limits_rad()
+        self.range_lo = torch.as_tensor(lo)
+        self.range_hi = torch.as_tensor(hi)
+        self.neutral_pose_np = Pr.neutral_pose_rad()
+        self.neutral_pose = torch.as_tensor(self.neutral_pose_np)
+        self._layouts: dict[str, LayoutInfo] = {}
+        self._output = keypoint_regressor(self.model64, "body25", self.landmark_names,
+                                          allow_missing=True)
+        self._output_rotation_joints = torch.as_tensor(keypoint_rotation_joints("body25"))
+        surface = model.surface_vertex_count
+        self._surface = surface if surface and surface > 0 else model.num_vertices
+
+    # --- per-layout setup --------------------------------------------------------------------
+
+    def layout_info(self, layout: str) -> LayoutInfo:
+        if layout not in LAYOUTS:
+            raise ValueError(f"unknown keypoint layout {layout!r}; known: {sorted(LAYOUTS)}")
+        if layout not in self._layouts:
+            self._layouts[layout] = self._build_layout(layout)
+        return self._layouts[layout]
+
+    def _build_layout(self, layout: str) -> LayoutInfo:
+        names = LAYOUTS[layout]
+        producible = keypoint_mask(self.model64, layout, self.landmark_names).numpy()
+        regressor = keypoint_regressor(self.model64, layout, self.landmark_names,
+                                       allow_missing=True)
+        rows = lambda wanted: [i for i, n in enumerate(names) if n in wanted and producible[i]]  # noqa: E731
+        body_rows = [i for i, n in enumerate(names) if n not in HEAD_POINTS and producible[i]]
+        head_rows, end_rows = rows(HEAD_POINTS), rows(END_POINTS)
+        torso_rows = [names.index(n) for n in TORSO_POINTS]
+
+        # the rest (neutral) keypoints: torso size for stage 1
+        zero = torch.zeros(1, 3, dtype=torch.float64)
+        pose = torch.as_tensor(self.neutral_pose_np).unsqueeze(0)
+        out = self.forward(torch.zeros(1, NUM_BETAS, dtype=torch.float64), zero, pose, zero)
+        rest = (regressor @ torch.cat([out.joints, out.landmarks], 1))[0].numpy()
+        root = out.joints[0, 0].numpy()
+        ls, rs, lh, rh = (rest[i] for i in torso_rows)
+        mid_sh, mid_hip = 0.5 * (ls + rs), 0.5 * (lh + rh)
+
+        # which joints the E_B / E_H keypoints can see: finite differences at a generic pose
+        body_joints = self._visible_joints(regressor, body_rows)
+        head_joints = self._visible_joints(regressor, head_rows) if head_rows else []
+        excluded = {SMPL_JOINT_NAMES.index(n) for n in HEAD_JOINTS}
+        body_free = list(range(BETAS.start, BETAS.stop)) + list(range(ORIENT.start, ORIENT.stop))
+        for j in body_joints:
+            if j not in excluded:
+                body_free += pose_index(j)
+        body_free += list(range(TRANSL.start, TRANSL.stop))
+        head_free = [i for j in sorted(excluded) if j in head_joints for i in pose_index(j)]
+        long = lambda a: torch.as_tensor(a, dtype=torch.long)  # noqa: E731
+        return LayoutInfo(
+            name=layout, names=names, regressor=regressor, producible=producible,
+            torso_rows=np.asarray(torso_rows), body_rows_t=long(body_rows),
+            head_rows_t=long(head_rows), end_rows_t=long(end_rows), torso_rows_t=long(torso_rows),
+            body_free=long(sorted(body_free)), head_free=long(head_free),
+            rest_keypoints=rest, rest_root=root, rest_torso_centre=0.5 * (mid_sh + mid_hip),
+            shoulder_width=float(np.linalg.norm(ls - rs)), hip_width=float(np.linalg.norm(lh - rh)),
+            torso_height=float(np.linalg.norm(mid_sh - mid_hip)))
+
+    def _visible_joints(self, regressor: torch.Tensor, rows: list[int]) -> list[int]:
+        """SMPL joints (1..23) whose rotation moves any of the keypoint ``rows``."""
+        if not rows:
+            return []
+        gen = torch.Generator().manual_seed(0)
+        base = torch.zeros(NUM_PARAMS, dtype=torch.float64)
+        base[POSE] = 0.3 * torch.randn(69, generator=gen, dtype=torch.float64)
+        base[TRANSL.start + 2] = 3.0
+        samples = base.repeat(70, 1)
+        samples[1 + torch.arange(69), POSE.start + torch.arange(69)] += 1e-3
+        with torch.no_grad():
+            out = self.forward(samples[:, BETAS], samples[:, ORIENT], samples[:, POSE],
+                               samples[:, TRANSL])
+            kp = regressor[rows] @ torch.cat([out.joints, out.landmarks], 1)     # (70,k,3)
+        moved = (kp[1:] - kp[0]).abs().amax(dim=(1, 2)).view(23, 3).amax(1) > 1e-9
+        return [j + 1 for j in range(23) if bool(moved[j])]
+
+    # --- input cleaning ----------------------------------------------------------------------
+
+    def _clean(self, keypoints: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """(P,K,3) -> target (P,K,2) px with missing points zeroed, weight (P,K) >= 0."""
+        xy = keypoints[..., :2]
+        conf = keypoints[..., 2]
+        finite = np.isfinite(xy).all(-1) & np.isfinite(conf)
+        xy = np.where(finite[..., None], xy, 0.0)
+        conf = np.where(finite, conf, 0.0)
+        usable = finite & (conf > self.config.min_confidence) & camera.inside(xy)
+        return np.where(usable[..., None], xy, 0.0), np.where(usable, np.minimum(conf, 1.0), 0.0)
+
+    # --- the fit -----------------------------------------------------------------------------
+
+    def fit(self, keypoints, layout: str, camera: Camera, *, init=None,
+            with_vertices: bool = False) -> list[FitResult]:
+        """Fit every person of one frame. keypoints (P,K,3) x px, y px, confidence.
+
+        ``init``: optional list (P,) of previous FitResults (or None) to warm-start from
+        (tracking: final stage only, few iterations, temporal smoothness); a warm fit whose
+        mean reprojection error exceeds ``config.warm_fallback_rel_error`` of the 2D torso
+        height is redone cold. Raises ValueError only for an unknown layout or an array whose
+        shape is not (P, K, 3) with K the layout's size (a caller error, not bad data).
+        """
+        started = time.perf_counter()
+        info = self.layout_info(layout)
+        kp = np.asarray(keypoints, dtype=np.float64)
+        if kp.ndim == 2 and kp.shape[0] == len(info.names) and kp.shape[1] == 3:
+            kp = kp[None]
+        if kp.size == 0:
+            return []
+        if kp.ndim != 3 or kp.shape[1:] != (len(info.names), 3):
+            raise ValueError(f"keypoints have shape {kp.shape}; layout {layout!r} needs "
+                             f"(P, {len(info.names)}, 3)")
+        people = kp.shape[0]
+        if not camera.is_valid():
+            return [FitResult.not_fitted("invalid camera intrinsics") for _ in range(people)]
+        target, weight = self._clean(kp, camera)
+        results: list[FitResult | None] = [None] * people
+        init = list(init) if init is not None else [None] * people
+        warm = [i for i in range(people) if i < len(init) and init[i] is not None
+                and getattr(init[i], "fitted", False) and _finite_params(init[i])]
+        cold = [i for i in range(people) if i not in warm]
+        with torch.no_grad():
+            if warm:
+                redo = self._fit_warm(warm, [init[i] for i in warm], info, camera, target,
+                                      weight, results, with_vertices)
+                cold = sorted(cold + redo)
+            if cold:
+                self._fit_cold(cold, info, camera, target, weight, results, with_vertices)
+        total = (time.perf_counter() - started) * 1e3
+        for r in results:
+            r.timing_ms["total"] = total
+        return results
+
+    # cold: all four stages
+    def _fit_cold(self, ids, info, camera, target, weight, results, with_vertices):
+        cfg = self.config
+        t0 = time.perf_counter()
+        start = S.torso_init(info, target[ids], weight[ids], camera, cfg, self.neutral_pose_np)
+        good = [k for k in range(len(ids)) if start.ok[k]]
+        for k in range(len(ids)):
+            if not start.ok[k]:
+                prev = results[ids[k]]
+                results[ids[k]] = FitResult.not_fitted(start.reason[k])
+                if prev is not None:       # a failed warm fit's timing stays visible
+                    results[ids[k]].timing_ms.update(prev.timing_ms)
+        if not good:
+            return
+        people = [ids[k] for k in good]
+        n = len(people)
+        p0 = start.params[good]
+        depth = start.depth[good]
+        # stage 2 candidates: the body turned about its vertical axis, for side-on people
+        if cfg.use_orientation_term:
+            flip = start.side_on[good]
+        elif cfg.smplify_flip_test:
+            flip = start.shoulders_narrow[good]
+        else:
+            flip = np.zeros(n, bool)
+        if len(info.end_rows_t) == 0 and cfg.use_orientation_term:
+            flip = np.zeros(n, bool)
+        owner = list(range(n)) + [b for b in range(n) if flip[b]]
+        p = np.concatenate([p0, S.turned_about_vertical(p0[flip], info)]) if flip.any() else p0
+        own = torch.as_tensor(owner)
+        all_targets = FrameTargets(torch.as_tensor(target[people]), torch.as_tensor(weight[people]))
+        targets = all_targets.select(own)
+        params = torch.as_tensor(p)
+        timing = {"torso": 0.0, "orientation": 0.0, "body": 0.0, "head": 0.0}
+        iters = {}
+        # stage 1
+        t1 = time.perf_counter()
+        params, used = S.torso_stage(self, info, camera, targets,
+                                     params, torch.as_tensor(depth[owner]), cfg)
+        iter_rows = {"torso": used}
+        timing["torso"] = (time.perf_counter() - t0) * 1e3
+        # stage 3, with the MFPM orientation decision after `flip_test_after_steps` steps
+        steps = len(cfg.pose_prior_weights)
+        decide_at = min(max(cfg.flip_test_after_steps, 0), steps) if cfg.use_orientation_term else None
+        body_used = torch.zeros(len(owner), dtype=torch.long)
+        damping = None
+        alt_energy = [math.nan] * n
+        candidates = len(owner) > n
+        for step in range(steps + 1):
+            if candidates and decide_at == step:
+                t2 = time.perf_counter()
+                score = S.orientation_energy(self, info, camera, targets, params)
+                no_ends = targets.weight[:, info.end_rows_t].sum(-1) <= 0
+                if bool(no_ends.any()):
+                    # no wrist or ankle seen: E_o cannot tell; use E_B of the two instead
+                    eb = Objective(self, info, camera, targets, params, torch.zeros(0, dtype=torch.long),
+                                   S.body_terms(info, cfg, min(step, steps - 1)))
+                    joint_e = eb.energies(params[:, :0])["joints"]
+                    score = torch.where(no_ends, joint_e, score)
+                keep = S.choose_orientation(owner, score, n)
+                for b in range(n):
+                    other = [c for c in range(len(owner)) if owner[c] == b and c != keep[b]]
+                    if other:
+                        alt_energy[b] = float(score[other[0]])
+                params, targets = params[keep], targets.select(torch.as_tensor(keep))
+                body_used = body_used[keep]
+                damping = None if damping is None else damping[keep]
+                iter_rows = {k: v[keep] for k, v in iter_rows.items()}
+                owner, candidates = list(range(n)), False
+                timing["orientation"] += (time.perf_counter() - t2) * 1e3
+            if step == steps:
+                break
+            t2 = time.perf_counter()
+            params, used, damping = S.body_step(self, info, camera, targets, params, cfg, step,
+                                                damping)
+            body_used += used
+            timing["body"] += (time.perf_counter() - t2) * 1e3
+        iter_rows["body"] = body_used
+        if candidates:
+            # SMPLify's test: both orientations fully fitted, the lower total energy kept
+            t2 = time.perf_counter()
+            obj = Objective(self, info, camera, targets, params, torch.zeros(0, dtype=torch.long),
+                            S.body_terms(info, cfg, steps - 1))
+            total = sum(obj.energies(params[:, :0]).values())
+            keep = S.choose_orientation(owner, total, n)
+            for b in range(n):
+                other = [c for c in range(len(owner)) if owner[c] == b and c != keep[b]]
+                if other:
+                    alt_energy[b] = float(total[other[0]])
+            params, targets = params[keep], targets.select(torch.as_tensor(keep))
+            iter_rows = {k: v[keep] for k, v in iter_rows.items()}
+            timing["orientation"] += (time.perf_counter() - t2) * 1e3
+        # stage 4
+        if cfg.use_head_term and len(info.head_rows_t) and len(info.head_free):
+            t2 = time.perf_counter()
+            params, used = S.head_stage(self, info, camera, targets, params, cfg)
+            iter_rows["head"] = used
+            timing["head"] = (time.perf_counter() - t2) * 1e3
+        for key, value in iter_rows.items():
+            iters[key] = value
+        flipped = [bool(flip[b]) for b in range(n)]
+        self._finish(people, params, targets, info, camera, results, with_vertices, timing,
+                     iters, extra={"orientation_candidates": flipped, "alt": alt_energy},
+                     head=cfg.use_head_term)
+
+    # warm: final stage only
+    def _fit_warm(self, ids, inits, info, camera, target, weight, results, with_vertices):
+        cfg = self.config
+        t0 = time.perf_counter()
+        params = torch.as_tensor(np.stack([r.params() for r in inits]))
+        targets = FrameTargets(torch.as_tensor(target[ids]), torch.as_tensor(weight[ids]))
+        enough = (targets.weight[:, info.body_rows_t] > 0).sum(-1) >= 4
+        params, used = S.warm_stage(self, info, camera, targets, params, cfg)
+        timing = {"warm": (time.perf_counter() - t0) * 1e3}
+        redo = []
+        finals = self._finish(ids, params, targets, info, camera, results, with_vertices, timing,
+                              {"warm": used}, extra=None, head=cfg.use_head_term, temporal=inits)
+        for k, i in enumerate(ids):
+            rel = finals[k]
+            if not bool(enough[k]) or not math.isfinite(rel) or rel > cfg.warm_fallback_rel_error:
+                redo.append(i)     # cold fit replaces it; the warm timing is carried over
+        return redo
+
+    # outputs
+    def _finish(self, ids, params, targets, info, camera, results, with_vertices, timing, iters,
+                extra, head: bool, temporal=None) -> list[float]:
+        """Fill FitResults for people ``ids`` from their final params (B,85). Returns the
+        relative reprojection error (mean px error / 2D torso height) per person."""
+        cfg = self.config
+        terms = S.final_terms(info, cfg, head=head)
+        if temporal is not None:
+            terms.temporal_target = torch.as_tensor(np.stack([r.params() for r in temporal]))
+            terms.temporal_weights = S.temporal_weights(cfg)
+        objective = Objective(self, info, camera, targets, params, torch.zeros(0, dtype=torch.long),
+                              terms)
+        energies = objective.energies(params[:, :0])
+        if not head and len(info.head_rows_t):
+            energies["head"] = Objective(
+                self, info, camera, targets, params, torch.zeros(0, dtype=torch.long),
+                S.Terms(head_rows=info.head_rows_t, head_weight=cfg.head_weight)
+            ).energies(params[:, :0])["head"]
+        energies["orientation"] = S.orientation_energy(self, info, camera, targets, params)
+        b = params
+        out = self.forward(b[:, BETAS], b[:, ORIENT], b[:, POSE], b[:, TRANSL])
+        points = torch.cat([out.joints, out.landmarks], 1)
+        layout_uv = camera.project(info.regressor @ points)                     # (B,K,2)
+        rows = info.body_rows_t
+        px_err = E.mean_pixel_error(layout_uv[:, rows], targets.target[:, rows],
+                                    targets.weight[:, rows])
+        tr = info.torso_rows_t
+        torso_uv = layout_uv[:, tr]
+        torso_h = torch.linalg.vector_norm(0.5 * (torso_uv[:, 0] + torso_uv[:, 1])
+                                           - 0.5 * (torso_uv[:, 2] + torso_uv[:, 3]), dim=-1)
+        rel = (px_err / torso_h.clamp(min=1e-9)).tolist()
+        joints25 = (self._output @ points).numpy()
+        rotations25 = out.rotations[:, self._output_rotation_joints].numpy()
+        verts = None
+        if with_vertices:
+            verts = self.forward.vertices(b[:, BETAS], b[:, ORIENT], b[:, POSE], b[:, TRANSL])
+            verts = verts[:, :self._surface].numpy()
+        p = params.numpy()
+        for k, i in enumerate(ids):
+            energy = {name: float(v[k]) for name, v in energies.items()}
+            energy["total"] = float(sum(v for n_, v in energy.items() if n_ != "orientation"
+                                        and (head or n_ != "head")))
+            energy["mean_reproj_px"] = float(px_err[k])
+            if extra is not None and math.isfinite(extra["alt"][k]):
+                energy["orientation_other"] = float(extra["alt"][k])
+            its = {name: int(v[k]) for name, v in iters.items()}
+            if extra is not None:
+                its["orientation_candidates"] = 2 if extra["orientation_candidates"][k] else 1
+            arrays_ok = bool(np.isfinite(p[k]).all() and np.isfinite(joints25[k]).all()
+                             and np.isfinite(rotations25[k]).all()
+                             and all(math.isfinite(v) for v in energy.values()))
+            previous = results[i]
+            if not arrays_ok:
+                result = FitResult.not_fitted("numerical failure (non-finite fit)")
+            else:
+                result = FitResult(
+                    fitted=True, reason="", betas=p[k, BETAS].copy(),
+                    global_orient=p[k, ORIENT].copy(), body_pose=p[k, POSE].copy(),
+                    transl=p[k, TRANSL].copy(), joints3d=joints25[k].astype(np.float64),
+                    joint_rotations=rotations25[k].astype(np.float64), energy=energy,
+                    iterations=its, vertices=None if verts is None else verts[k])
+            result.timing_ms = dict(previous.timing_ms) if previous is not None else {}
+            result.timing_ms.update(timing)
+            if previous is not None:
+                result.iterations = {**previous.iterations, **result.iterations}
+            results[i] = result
+        return rel

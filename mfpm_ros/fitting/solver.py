@@ -1,0 +1,161 @@
+"""Batched least-squares solvers: Levenberg-Marquardt (default), L-BFGS and Adam.
+
+Why Levenberg-Marquardt: every MFPM term is a sum of squared residuals (SMPLify's chumpy
+objectives were residual vectors too, and the paper minimised them with Chumpy's dogleg, a
+trust-region Gauss-Newton method of the same family). Gauss-Newton steps converge in a handful
+of iterations where gradient methods need tens, and on a CPU the cost of an iteration is set by
+per-operation overhead, not arithmetic (ENVIRONMENT.md): the Jacobian is taken by forward finite
+differences of *one* batched evaluation of all ``n + 1`` perturbed parameter vectors of every
+person (float64, so the truncation error ~1e-6 of the step is far below what the fit needs).
+Measured on this model (2 cores): one LM iteration ~1.5 ms for one person against ~3 ms for one
+L-BFGS evaluation (forward + backward + line search), and LM needs about a third as many.
+
+Every person has its own damping, acceptance and convergence test: a person that converged
+stops moving while the others continue, so a result does not depend on who else is in the
+batch. ``fun(X, idx)`` maps parameter samples X (S, Ba, n) of the people ``idx`` (Ba,) (None =
+all) to residuals (S, Ba, M).
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+ResidualFn = Callable[[Tensor, "Tensor | None"], Tensor]
+
+FD_STEP = 1e-6            # relative forward-difference step (float64)
+MAX_DAMPING = 1e10        # a person whose damping passes this is stuck: stop it
+MIN_DAMPING = 1e-6
+REJECT_FACTOR = 4.0
+
+
+def _residuals_and_jacobian(fun: ResidualFn, x: Tensor, idx: Tensor | None
+                            ) -> tuple[Tensor, Tensor]:
+    """x (Ba,n) -> r (Ba,M), J (Ba,M,n) by forward differences in one batched call."""
+    n = x.shape[1]
+    step = FD_STEP * x.abs().clamp(min=1.0)                                  # (Ba,n)
+    samples = x.unsqueeze(0).repeat(n + 1, 1, 1)                             # (n+1,Ba,n)
+    diagonal = torch.arange(n, device=x.device)
+    samples[1 + diagonal, :, diagonal] += step.T
+    out = fun(samples, idx)                                                  # (n+1,Ba,M)
+    r = out[0]
+    jac = (out[1:] - r) / step.T.unsqueeze(-1)                               # (n,Ba,M)
+    return r, jac.permute(1, 2, 0)
+
+
+def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
+                        damping: float | Tensor = 1e-3, rel_tol: float = 1e-5,
+                        max_step: Tensor | None = None, return_damping: bool = False):
+    """Minimise ``|fun(x)|^2`` per person. x0 (B,n) float64.
+
+    ``damping``: Marquardt's lambda (scalar or (B,) per person, e.g. carried over from the
+    previous annealing step). ``max_step`` (n,): largest change of each parameter per step; a
+    longer Gauss-Newton step is shortened as a whole (a crude trust region: the range limits and
+    the interpenetration term are flat inside and steep outside, so an unbounded step through
+    them is mostly rejected and wastes an iteration).
+    Returns (x (B,n), cost (B,), iterations used (B,) long[, damping (B,)]). Non-finite trial
+    points are rejected like uphill ones, so a NaN never enters the state.
+    """
+    x = x0.clone()
+    batch, n = x.shape
+    used = torch.zeros(batch, dtype=torch.long)
+    mu = torch.as_tensor(damping, dtype=x.dtype).expand(batch).clone() if torch.is_tensor(damping) \
+        else torch.full((batch,), float(damping), dtype=x.dtype)
+    if n == 0 or iterations <= 0:
+        r = fun(x.unsqueeze(0), None)[0]
+        out = (x, (r * r).sum(-1), used)
+        return (*out, mu) if return_damping else out
+    r, jac = _residuals_and_jacobian(fun, x, None)
+    cost = (r * r).sum(-1)
+    bad = ~torch.isfinite(cost) | ~torch.isfinite(jac).all(-1).all(-1)
+    cost = torch.where(bad, torch.full_like(cost, float("inf")), cost)
+    nu = torch.full((batch,), REJECT_FACTOR, dtype=x.dtype)
+    active = ~bad                      # a person whose start is not finite is not moved
+    limit = None if max_step is None else max_step.to(x.dtype).view(1, -1)
+    for _ in range(iterations):
+        idx = active.nonzero().squeeze(1)
+        if idx.numel() == 0:
+            break
+        everyone = idx.numel() == batch
+        sel = None if everyone else idx
+        ja, ra, xa = (jac, r, x) if everyone else (jac[idx], r[idx], x[idx])
+        jt = ja.transpose(1, 2)
+        jtj = jt @ ja                                                        # (Ba,n,n)
+        grad = (jt @ ra.unsqueeze(-1)).squeeze(-1)                           # (Ba,n)
+        diag = jtj.diagonal(dim1=1, dim2=2)
+        # Marquardt's scaling: damping relative to each parameter's own curvature, plus a
+        # floor so a parameter the residuals do not see (zero column) stays put.
+        floor = 1e-9 * diag.amax(-1, keepdim=True).clamp(min=1e-12) + 1e-12
+        mua = mu[idx]
+        damp = mua.view(-1, 1) * (diag + floor)
+        chol, info = torch.linalg.cholesky_ex(jtj + torch.diag_embed(damp))
+        delta = -torch.cholesky_solve(grad.unsqueeze(-1), chol).squeeze(-1)
+        delta = torch.where((info == 0).unsqueeze(-1) & torch.isfinite(delta), delta,
+                            torch.zeros_like(delta))
+        if limit is not None:
+            shrink = (limit / delta.abs().clamp(min=1e-30)).amin(-1, keepdim=True).clamp(max=1.0)
+            delta = delta * shrink
+        x_try = xa + delta
+        r_try, jac_try = _residuals_and_jacobian(fun, x_try, sel)
+        cost_try = (r_try * r_try).sum(-1)
+        old = cost[idx]
+        ok = torch.isfinite(cost_try) & (cost_try < old) & torch.isfinite(jac_try).all(-1).all(-1)
+        used[idx] += 1
+        # gain ratio (actual / predicted decrease) drives Nielsen's damping update
+        predicted = -(2.0 * (delta * grad).sum(-1) + ((ja @ delta.unsqueeze(-1)).squeeze(-1) ** 2).sum(-1))
+        rho = (old - cost_try) / predicted.clamp(min=1e-30)
+        okm = ok.view(-1, 1)
+        x[idx] = torch.where(okm, x_try, xa)
+        r[idx] = torch.where(okm, r_try, ra)
+        jac[idx] = torch.where(ok.view(-1, 1, 1), jac_try, ja)
+        cost[idx] = torch.where(ok, cost_try, old)
+        relax = torch.clamp(1.0 - (2.0 * rho.clamp(max=1.0) - 1.0) ** 3, min=1.0 / 3.0)
+        nua = nu[idx]
+        mu[idx] = torch.where(ok, (mua * relax).clamp(min=MIN_DAMPING), mua * nua)
+        nu[idx] = torch.where(ok, torch.full_like(nua, REJECT_FACTOR), nua * 2.0)
+        decrease = (old - cost_try) / old.clamp(min=1e-30)
+        done = (ok & (decrease < rel_tol)) | (mu[idx] > MAX_DAMPING) | (cost[idx] <= 1e-20)
+        active[idx[done]] = False
+    return (x, cost, used, mu) if return_damping else (x, cost, used)
+
+
+def gradient_solve(fun: ResidualFn, x0: Tensor, iterations: int, *, method: str = "lbfgs",
+                   lr: float = 0.02) -> tuple[Tensor, Tensor, Tensor]:
+    """L-BFGS (strong Wolfe line search) or Adam on the summed energy of all people, as
+    SMPLify's PyTorch ports do; kept for measurement against LM (``FitConfig.optimizer``).
+    Returns like :func:`levenberg_marquardt` (iterations = function evaluations)."""
+    x = x0.clone().requires_grad_(True)
+    evaluations = [0]
+
+    def energy() -> Tensor:
+        r = fun(x.unsqueeze(0), None)[0]
+        evaluations[0] += 1
+        return (r * r).sum()
+
+    if method == "lbfgs":
+        opt = torch.optim.LBFGS([x], lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe",
+                                tolerance_change=1e-9, tolerance_grad=1e-9, history_size=20)
+
+        def closure():
+            opt.zero_grad()
+            e = energy()
+            e.backward()
+            return e
+
+        opt.step(closure)
+    else:
+        opt = torch.optim.Adam([x], lr=lr)
+        for _ in range(iterations):
+            opt.zero_grad()
+            energy().backward()
+            opt.step()
+    x = x.detach()
+    with torch.no_grad():
+        r = fun(x.unsqueeze(0), None)[0]
+        cost = (r * r).sum(-1)
+    bad = ~torch.isfinite(cost)
+    if bad.any():
+        x[bad] = x0[bad]
+        cost = torch.where(bad, torch.full_like(cost, float("inf")), cost)
+    return x, cost, torch.full((x.shape[0],), evaluations[0], dtype=torch.long)

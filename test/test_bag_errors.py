@@ -1,0 +1,162 @@
+"""Unusable bags give one clear error: missing, empty, not MCAP, truncated at any byte, corrupt,
+or without the requested topic. The CLIs exit non-zero with one line naming the file and the
+problem, and leave no output file behind."""
+from __future__ import annotations
+
+import random
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mfpm_ros.bag_io import MCAP_MAGIC, BagError, open_bag
+from mfpm_ros.make_bag import make_bag
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def small_bag(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("bags") / "small.mcap"
+    make_bag(str(path), sequence="demo", seconds=1.0)
+    return path
+
+
+@pytest.fixture(scope="module")
+def tiny_bag(tmp_path_factory) -> Path:
+    """Two frames: small enough to cut at every single byte."""
+    path = tmp_path_factory.mktemp("bags") / "tiny.mcap"
+    make_bag(str(path), sequence="demo", seconds=2 / 30)
+    return path
+
+
+def record_boundaries(data: bytes) -> list[int]:
+    """Offsets where an MCAP record starts (after the leading magic), and the end magic."""
+    offsets, position = [], len(MCAP_MAGIC)
+    while position + 9 <= len(data) - len(MCAP_MAGIC):
+        offsets.append(position)
+        (length,) = struct.unpack_from("<Q", data, position + 1)
+        position += 9 + length
+    offsets.append(position)
+    return offsets
+
+
+def _expect_bag_error(path: Path, *words: str) -> str:
+    with pytest.raises(BagError) as error:
+        open_bag(path)
+    text = str(error.value)
+    assert text.startswith(str(path)), text
+    assert any(word in text for word in words), text
+    return text
+
+
+def test_truncated_at_every_byte_is_refused(tiny_bag, tmp_path):
+    data = tiny_bag.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    for size in range(len(data)):
+        cut.write_bytes(data[:size])
+        _expect_bag_error(cut, "truncated", "empty")
+
+
+def test_truncated_at_record_boundaries_and_at_random(small_bag, tmp_path):
+    data = small_bag.read_bytes()
+    rng = random.Random(7)
+    boundaries = record_boundaries(data)
+    assert len(boundaries) > 10
+    cuts = set(boundaries) | {b + 1 for b in boundaries} | {b - 1 for b in boundaries}
+    cuts |= {rng.randrange(1, len(data)) for _ in range(50)} | {len(data) - 1, len(data) - 8}
+    cut = tmp_path / "cut.mcap"
+    for size in sorted(c for c in cuts if 0 < c < len(data)):
+        cut.write_bytes(data[:size])
+        _expect_bag_error(cut, "truncated")
+
+
+def test_cut_with_the_end_marker_put_back_is_refused(small_bag, tmp_path):
+    """A file that ends with the magic but lost bytes in between (e.g. a bad copy)."""
+    data = small_bag.read_bytes()
+    bad = tmp_path / "bad.mcap"
+    for size in record_boundaries(data)[2:-1:5] + [len(data) // 2, len(data) - 20]:
+        bad.write_bytes(data[:size] + MCAP_MAGIC)
+        _expect_bag_error(bad, "truncated or corrupt", "corrupt")
+
+
+def test_a_flipped_byte_in_the_data_is_refused(small_bag, tmp_path):
+    data = bytearray(small_bag.read_bytes())
+    # Inside the first chunk's compressed records (well past its fixed-size fields).
+    chunk = record_boundaries(bytes(data))[1]
+    data[chunk + 120] ^= 0xFF
+    bad = tmp_path / "flipped.mcap"
+    bad.write_bytes(bytes(data))
+    _expect_bag_error(bad, "corrupt")
+
+
+def test_not_mcap_missing_empty_and_directory(tmp_path):
+    noise = tmp_path / "noise.mcap"
+    noise.write_bytes(random.Random(1).randbytes(10_000))
+    _expect_bag_error(noise, "not an MCAP file")
+    text = tmp_path / "text.mcap"
+    text.write_text("hello, this is not a bag\n")
+    _expect_bag_error(text, "not an MCAP file")
+    _expect_bag_error(tmp_path / "missing.mcap", "no such file")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    _expect_bag_error(empty, "empty")
+    _expect_bag_error(tmp_path, "directory")
+
+
+# --------------------------------------------------------------------------- the CLIs
+
+
+def _run(module: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True,
+                          cwd=REPO, timeout=300)
+
+
+def _bad_inputs(small_bag: Path, where: Path) -> dict[str, tuple[Path, str]]:
+    data = small_bag.read_bytes()
+    truncated = where / "truncated.mcap"
+    truncated.write_bytes(data[: len(data) * 2 // 3])
+    noise = where / "noise.mcap"
+    noise.write_bytes(random.Random(2).randbytes(4096))
+    empty = where / "empty.mcap"
+    empty.write_bytes(b"")
+    return {"truncated": (truncated, "truncated"), "random": (noise, "not an MCAP file"),
+            "empty": (empty, "empty"), "missing": (where / "missing.mcap", "no such file")}
+
+
+def _assert_one_clear_line(done: subprocess.CompletedProcess, tool: str, path: Path, word: str):
+    assert done.returncode == 1, done.stderr
+    assert "Traceback" not in done.stderr, done.stderr
+    errors = [line for line in done.stderr.splitlines() if line.startswith(f"{tool}: error:")]
+    assert len(errors) == 1, done.stderr
+    assert str(path) in errors[0] and word in errors[0], errors[0]
+
+
+@pytest.mark.parametrize("case", ["truncated", "random", "empty", "missing"])
+def test_replay_refuses_bad_bags_and_writes_nothing(small_bag, tmp_path, case):
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    path, word = _bad_inputs(small_bag, inputs)[case]
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    done = _run("mfpm_ros.replay", str(path), "-o", str(out_dir / "fit.mcap"))
+    _assert_one_clear_line(done, "mfpm_replay", path, word)
+    assert list(out_dir.iterdir()) == []          # no output, no temporary file
+
+
+def test_replay_names_the_topics_a_bag_has(small_bag, tmp_path):
+    out = tmp_path / "fit.mcap"
+    done = _run("mfpm_ros.replay", str(small_bag), "-o", str(out), "--input-topic", "/detections")
+    _assert_one_clear_line(done, "mfpm_replay", small_bag, "/detections")
+    assert "/keypoints (std_msgs/msg/Float32MultiArray)" in done.stderr
+    done = _run("mfpm_ros.replay", str(small_bag), "-o", str(out), "--camera-info-topic", "/cam")
+    _assert_one_clear_line(done, "mfpm_replay", small_bag, "/cam")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_play_refuses_bad_bags(small_bag, tmp_path):
+    for path, word in _bad_inputs(small_bag, tmp_path).values():
+        done = _run("mfpm_ros.play_record", "play", str(path))
+        _assert_one_clear_line(done, "mfpm_play", path, word)
