@@ -19,7 +19,9 @@ Metrics per action and method (``mfpm_ros.metrics``): PA-MPJPE over the 14 joint
 the paper's figure: the sum over the 14 joints), the maximum per-frame sum (Table 1), MPJPE after
 pelvis alignment, front/back flip rate (facing off by more than 90 deg), head direction error
 (deg), latency per frame (cold and warm p50/p95; wall clock around one ``fit``/``step`` call for
-one person), iterations, fit failures. Peak resident memory is the process's (one process runs
+one person; ``warm`` = tracker frames whose warm fit held, ``tracking`` = every tracker frame
+after a clip's first, including warm fits that fell back to a cold fit), iterations, fit
+failures. Peak resident memory is the process's (one process runs
 all methods). Tables go to stdout in the paper's shape (methods as rows, actions as columns);
 ``--json`` writes everything with run metadata; ``--plots`` writes PNGs (matplotlib Agg).
 Progress (tqdm) appears only when stderr is a terminal.
@@ -64,8 +66,10 @@ class BenchPlan:
         return self.clips * self.eval_per_clip
 
 
-FULL = BenchPlan(clips=4, eval_per_clip=10)       # 40 evaluation frames per action and setting
-QUICK = BenchPlan(clips=2, eval_per_clip=2)       # 4 per action: front-ish and back-ish views
+# Eight camera azimuths per action (front, back, both sides, then the four diagonals, each
+# jittered): views matter more than frames, neighbouring frames of one clip are correlated.
+FULL = BenchPlan(clips=8, eval_per_clip=8)        # 64 evaluation frames per action and setting
+QUICK = BenchPlan(clips=4, eval_per_clip=2)       # 8 per action: front, back and both sides
 
 
 def plan_for(frames: int | None, quick: bool) -> BenchPlan:
@@ -148,7 +152,8 @@ def _params(r) -> np.ndarray:
 
 def _iterations(r) -> int:
     it = getattr(r, "iterations", None) or {}
-    return int(sum(int(v) for v in it.values()))
+    # Optimiser iterations over all stages ('orientation_candidates' counts bodies, not steps).
+    return int(sum(int(v) for k, v in it.items() if "candidate" not in k))
 
 
 def _is_warm(r) -> bool | None:
@@ -286,6 +291,23 @@ def score(run: MethodRuns, actions: Sequence[str]) -> dict:
         out["facing_err_deg_per_action"][a] = _mean(face)
         all_pa += list(pa); all_sum += list(sm); all_pel += list(pel)
         all_flip += list(flip); all_head += list(head); all_face += list(face)
+    # By viewpoint: the true body's facing relative to the direction to the camera
+    # (front < 45 deg <= side <= 135 deg < back), where flips are expected.
+    ok = [r for r in run.records if r.fitted]
+    out["by_view"] = {}
+    if ok:
+        pred = np.stack([r.pred for r in ok])
+        gt = np.stack([r.gt for r in ok])
+        to_cam = -gt[:, M.MID_HIP] / np.linalg.norm(gt[:, M.MID_HIP], axis=1, keepdims=True)
+        ang = np.degrees(np.arccos(np.clip((M.facing_direction(gt) * to_cam).sum(1), -1, 1)))
+        cls = np.where(ang < 45, "front", np.where(ang <= 135, "side", "back"))
+        pa_all = np.atleast_1d(M.pa_mpjpe(pred, gt))
+        flip_all = np.atleast_1d(M.is_flip(pred, gt)).astype(float)
+        head_all = np.atleast_1d(M.head_error_deg(pred, gt))
+        for v in ("front", "side", "back"):
+            sel = cls == v
+            out["by_view"][v] = {"frames": int(sel.sum()), "pa_mpjpe_mm": _mean(pa_all[sel]),
+                                 "flip_rate": _mean(flip_all[sel]), "head_err_deg": _mean(head_all[sel])}
     # "mean" over frames of all actions (each action has the same number of frames).
     out["pa_mpjpe_mm"]["mean"] = _mean(all_pa)
     out["pa_mpjpe_sum14_mm"]["mean"] = _mean(all_sum)
@@ -387,6 +409,18 @@ def markdown_tables(result: dict) -> str:
                     mean = vals.get("mean")
                 lines.append(f"| {m} | " + " | ".join(row) + f" | {_fmt(mean, digits)} |")
             lines.append("")
+        lines.append("**By viewpoint (all actions): PA-MPJPE mm / flip % / head deg (frames)**\n")
+        lines.append("| method | front | side | back |")
+        lines.append("|---|---|---|---|")
+        for m, d in ms.items():
+            cells = []
+            for v in ("front", "side", "back"):
+                b = d.get("by_view", {}).get(v)
+                cells.append("-" if not b or not b["frames"] else
+                             f"{_fmt(b['pa_mpjpe_mm'])} / {_fmt((b['flip_rate'] or 0) * 100)} / "
+                             f"{_fmt(b['head_err_deg'])} ({b['frames']})")
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
+        lines.append("")
         lines.append("**Summary**\n")
         lines.append("| method | PA-MPJPE mm | sum14 mm | MPJPE-pelvis mm | flip % | head deg | "
                      "cold p50/p95 ms | warm p50/p95 ms | iterations | failures |")
@@ -633,15 +667,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     result: dict = {"settings": {}, "actions": actions}
     all_runs: dict = {}
     all_clips: dict = {}
+    spent = {"generate": 0.0, "fit": 0.0}
     for s in settings:
         runs = {m: MethodRuns() for m in methods}
         clips_by_action = {}
         head_vis = {}
         for a in actions:
             bar.set_postfix_str(f"{s} {a}")
+            t0 = time.perf_counter()
             clips = make_clips(a, s, plan, args.seed)
+            t1 = time.perf_counter()
             clips_by_action[a] = clips
             r = run_methods(clips, fitters, tracker_factory, methods, progress=bar)
+            spent["generate"] += t1 - t0
+            spent["fit"] += time.perf_counter() - t1
             for m in methods:
                 runs[m].records += r[m].records
                 runs[m].cold_ms += r[m].cold_ms
@@ -667,6 +706,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "rate_hz": RATE_HZ, "eval_stride": STRIDE, "model": getattr(fit_model, "name", "?"),
         "layout": "body25", "elapsed_s": round(time.perf_counter() - t_start, 1),
         "peak_rss_mb": round(peak_rss_mb(), 1),
+        "time_s": {k: round(v, 1) for k, v in spent.items()},
         "eval_joints": list(M.EVAL14_NAMES),
         "note": "latencies are wall clock on a shared machine; one process runs all methods"}
     for s in result["settings"]:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -155,7 +154,7 @@ class BodyModel:
         posedirs = (torch.zeros(NUM_POSE_FEATURES, num_vertices * 3, dtype=self.dtype)
                     if self.posedirs is None else self.posedirs.detach().cpu())
         shapedirs = self.shapedirs.detach().cpu().numpy()
-        if self.num_betas > 10:
+        if 10 < self.num_betas < 300:
             # smplx keeps only 10 betas when a file has fewer than 300 directions; pad with
             # unused zero directions so it keeps all of ours
             shapedirs = np.concatenate(
@@ -254,9 +253,11 @@ def _read_npz(path: Path) -> dict[str, Any]:
     try:
         # allow_pickle=False: an npz member that is a pickled object array (SMPL-X files carry
         # a few we do not need) is never unpickled; reading one we need fails below
-        with np.load(path, allow_pickle=False) as npz:
-            if not hasattr(npz, "files"):
-                raise ModelFileError(f"{path}: holds a single array, not an .npz archive")
+        npz = np.load(path, allow_pickle=False)
+        if not isinstance(npz, np.lib.npyio.NpzFile):
+            raise ModelFileError(f"{path}: holds a single .npy array, not an .npz archive of "
+                                 "model arrays")
+        with npz:
             for key in (*_REQUIRED, *_OPTIONAL):
                 if key in npz.files:
                     arrays[key] = npz[key]
@@ -267,11 +268,7 @@ def _read_npz(path: Path) -> dict[str, Any]:
             raise ModelFileError(f"{path}: array {key!r} is a pickled Python object; refused "
                                  "(model arrays must be plain numbers)") from None
         raise ModelFileError(f"{path}: not a readable .npz archive ({exc})") from None
-    except (zipfile.BadZipFile, EOFError, OSError, KeyError, RuntimeError) as exc:
-        where = f" while reading array {key!r}" if key else ""
-        raise ModelFileError(f"{path}: truncated or corrupt .npz archive{where} "
-                             f"({type(exc).__name__}: {exc})") from None
-    except Exception as exc:  # noqa: BLE001 - zlib.error and friends from a damaged member
+    except Exception as exc:  # noqa: BLE001 - BadZipFile, EOFError, zlib.error, OSError ...
         where = f" while reading array {key!r}" if key else ""
         raise ModelFileError(f"{path}: truncated or corrupt .npz archive{where} "
                              f"({type(exc).__name__}: {exc})") from None

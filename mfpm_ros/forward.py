@@ -71,8 +71,8 @@ def axis_angle_to_matrix(axis_angle: Tensor, skew_basis: Tensor | None = None) -
     skew = (flat @ skew_basis).view(-1, 3, 3)                              # (N,3,3)
     eye = torch.eye(3, dtype=flat.dtype, device=flat.device)
     rotation = torch.addcmul(eye, sin_term, skew)
-    rotation = torch.addcmul(rotation, 0.5 * half * half, torch.bmm(skew, skew))
-    return rotation.view(*lead, 3, 3)
+    return torch.addcmul(rotation, half.square(), torch.bmm(skew, skew), value=0.5).view(
+        *lead, 3, 3)
 
 
 def kinematic_levels(parents: Sequence[int]) -> tuple[list[int], list[tuple[int, int, list[int]]]]:
@@ -122,7 +122,7 @@ class KeypointForward(torch.nn.Module):
         self.model_name = model.name
         self._num_landmarks = len(names)
         self._has_posedirs = model.posedirs is not None
-        self._model = model  # for vertices(); the mesh arrays stay in the model
+        self._model = model  # for vertices(): the mesh arrays stay in the model, not buffers
         self._mesh_cache = None
 
         def buffer(name: str, value) -> None:
@@ -136,14 +136,14 @@ class KeypointForward(torch.nn.Module):
         # per level: None (the whole previous level, in order), a (first, last+1) joint range
         # of the previous level (a view), or a list of its joint slots (an index_select)
         self._parent_selection: list = []
-        for (start, end, slots), previous in zip(levels, self._level_sizes):
+        for (_, _, slots), previous in zip(levels, self._level_sizes):
             if slots == list(range(previous)):
                 self._parent_selection.append(None)
             elif slots == list(range(slots[0], slots[0] + len(slots))):
                 self._parent_selection.append((slots[0], slots[0] + len(slots)))
             else:
                 self._parent_selection.append(slots)
-        self._row_index_cache: dict[tuple[int, int], Tensor] = {}
+        self._row_index_cache: dict[tuple, Tensor] = {}  # (level, B, device) -> rows
         order_t = torch.as_tensor(order, dtype=torch.long, device=device)
         self.register_buffer("_order", order_t, persistent=False)
         self.register_buffer("_inverse_order", torch.argsort(order_t), persistent=False)
@@ -209,10 +209,11 @@ class KeypointForward(torch.nn.Module):
 
     def _rows(self, level: int, slots: list[int], batch: int) -> Tensor:
         """Row indices (n*B,) of the parent slots in a joint-major (n_prev*B, ...) block."""
-        key = (level, batch)
+        device = self._order.device
+        key = (level, batch, device)
         rows = self._row_index_cache.get(key)
         if rows is None:
-            slots_t = torch.as_tensor(slots, device=self._order.device)
+            slots_t = torch.as_tensor(slots, device=device)
             rows = (slots_t[:, None] * batch + torch.arange(batch, device=slots_t.device)).reshape(-1)
             self._row_index_cache[key] = rows
         return rows
@@ -224,6 +225,12 @@ class KeypointForward(torch.nn.Module):
         chain order, the rest joints (24, B, 3) in chain order and the (B, NB[+207])
         coefficients [beta; pose feature] of the linear vertex terms."""
         batch = body_pose.shape[0]
+        if (body_pose.shape[1:] != (3 * (NUM_JOINTS - 1),) or global_orient.shape != (batch, 3)
+                or betas.ndim != 2 or betas.shape[1] != self.num_betas
+                or betas.shape[0] not in (1, batch)):
+            raise ValueError(
+                f"expected betas (B|1,{self.num_betas}), global_orient (B,3), body_pose (B,69); "
+                f"got {tuple(betas.shape)}, {tuple(global_orient.shape)}, {tuple(body_pose.shape)}")
         if betas.shape[0] != batch:
             betas = betas.expand(batch, -1)
         pose = torch.cat([global_orient, body_pose], dim=1).view(batch, NUM_JOINTS, 3)
@@ -279,13 +286,16 @@ class KeypointForward(torch.nn.Module):
     def vertices(self, betas: Tensor, global_orient: Tensor, body_pose: Tensor,
                  transl: Tensor) -> Tensor:
         """The full posed mesh (B,V,3) by linear blend skinning, same conventions as forward()."""
-        if self._mesh_cache is None:
+        like = self._shape_dirs  # follows .to(device/dtype) of this module
+        if self._mesh_cache is None or self._mesh_cache[0].device != like.device \
+                or self._mesh_cache[0].dtype != like.dtype:
             model = self._model
             dirs = model.shapedirs.permute(2, 0, 1).reshape(model.num_betas, -1)  # (NB, V*3)
             if model.posedirs is not None:
                 dirs = torch.cat([dirs, model.posedirs])
-            self._mesh_cache = (model.v_template.reshape(-1), dirs,
-                                model.lbs_weights[:, self._order.tolist()].contiguous())
+            self._mesh_cache = tuple(t.to(like) for t in (
+                model.v_template.reshape(-1), dirs,
+                model.lbs_weights[:, self._order.tolist()].contiguous()))
         rest_flat, dirs, weights = self._mesh_cache
         batch = body_pose.shape[0]
         world, rest_joints, coefficients = self._pose(betas, global_orient, body_pose)
@@ -299,46 +309,48 @@ class KeypointForward(torch.nn.Module):
         return posed + transl.unsqueeze(1)
 
 
-# --- benchmark -----------------------------------------------------------------------------
+# --- benchmark ---------------------------------------------------------------------------
 
-def _time_ms(fn, repeats: int, chunks: int = 7) -> float:
-    """Median over ``chunks`` of the mean time of ``repeats // chunks`` calls (the median
-    shrugs off a chunk slowed by other work on a shared machine)."""
+def _interleaved_ms(functions: dict, repeats: int, rounds: int = 7) -> dict[str, tuple[float, float]]:
+    """name -> (median, best) over ``rounds`` of the mean time of one call, in ms. The
+    functions take turns round by round, so load from other processes on a shared machine
+    hits all of them alike; the best round is the closest to the undisturbed cost."""
     import statistics
     import time
-    for _ in range(max(3, repeats // 10)):
-        fn()
-    per_chunk = max(1, repeats // chunks)
-    means = []
-    for _ in range(chunks):
-        start = time.perf_counter()
-        for _ in range(per_chunk):
+    per_round = max(1, repeats // rounds)
+    for fn in functions.values():
+        for _ in range(max(3, per_round // 4)):
             fn()
-        means.append((time.perf_counter() - start) / per_chunk * 1e3)
-    return statistics.median(means)
+    means: dict[str, list[float]] = {name: [] for name in functions}
+    for _ in range(rounds):
+        for name, fn in functions.items():
+            start = time.perf_counter()
+            for _ in range(per_round):
+                fn()
+            means[name].append((time.perf_counter() - start) / per_round * 1e3)
+    return {name: (statistics.median(v), min(v)) for name, v in means.items()}
 
 
-def benchmark(model: BodyModel, batch_sizes=(1, 10), threads: int = 2, repeats: int = 200
+def benchmark(model: BodyModel, batch_sizes=(1, 10), threads: int = 2, repeats: int = 210
               ) -> list[dict]:
-    """Time smplx's full SMPL forward against KeypointForward (forward, forward+backward)."""
+    """Time smplx's full SMPL forward against KeypointForward, forward alone and forward +
+    backward of a loss on the joints (smplx: joints plus one vertex, so the mesh is in the
+    graph as it is when fitting keypoint vertices; fast: joints plus landmarks)."""
     torch.set_num_threads(threads)
     fast = KeypointForward(model)
     rows = []
     for batch in batch_sizes:
         layer = model.smplx_layer(batch_size=batch)
         generator = torch.Generator().manual_seed(0)
-
-        def params():
-            return [(0.3 * torch.randn(batch, n, generator=generator, dtype=model.dtype)
-                     ).requires_grad_() for n in (model.num_betas, 3, 69, 3)]
-
-        betas, orient, pose, transl = params()
+        betas, orient, pose, transl = [
+            (0.3 * torch.randn(batch, n, generator=generator, dtype=model.dtype)).requires_grad_()
+            for n in (model.num_betas, 3, 69, 3)]
 
         def smplx_forward():
             with torch.no_grad():
                 layer(betas=betas, global_orient=orient, body_pose=pose, transl=transl)
 
-        def smplx_backward():
+        def smplx_forward_backward():
             out = layer(betas=betas, global_orient=orient, body_pose=pose, transl=transl)
             (out.joints[:, :24].square().sum() + out.vertices[:, :1].sum()).backward()
 
@@ -346,17 +358,16 @@ def benchmark(model: BodyModel, batch_sizes=(1, 10), threads: int = 2, repeats: 
             with torch.no_grad():
                 fast(betas, orient, pose, transl)
 
-        def fast_backward():
+        def fast_forward_backward():
             out = fast(betas, orient, pose, transl)
             (out.joints.square().sum() + out.landmarks.sum()).backward()
 
-        rows.append({
-            "batch": batch, "threads": threads, "vertices": model.num_vertices,
-            "smplx_forward_ms": _time_ms(smplx_forward, repeats),
-            "smplx_forward_backward_ms": _time_ms(smplx_backward, repeats),
-            "fast_forward_ms": _time_ms(fast_forward, repeats),
-            "fast_forward_backward_ms": _time_ms(fast_backward, repeats),
-        })
+        timings = _interleaved_ms({f.__name__: f for f in (
+            smplx_forward, smplx_forward_backward, fast_forward, fast_forward_backward)}, repeats)
+        row = {"batch": batch, "threads": threads, "vertices": model.num_vertices}
+        for name, (median, best) in timings.items():
+            row[f"{name}_ms"], row[f"{name}_best_ms"] = median, best
+        rows.append(row)
     return rows
 
 
@@ -370,21 +381,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--bench", action="store_true", help="time smplx vs the fast forward")
     parser.add_argument("--model", default=None, help="model file (default: the open model)")
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=200)
+    parser.add_argument("--repeats", type=int, default=210)
     args = parser.parse_args(argv)
     if not args.bench:
         parser.print_help()
         return 0
     model = load_body_model(args.model)
-    print(f"model {model.name} ({model.num_vertices} vertices, {len(model.landmarks)} landmarks), "
-          f"torch {torch.__version__}, {args.threads} threads, float32, CPU")
-    print(f"{'batch':>5} {'smplx fwd':>10} {'fast fwd':>9} {'ratio':>6} "
-          f"{'smplx f+b':>10} {'fast f+b':>9} {'ratio':>6}   (ms)")
+    print(f"model {model.name}: {model.num_vertices} vertices, {len(model.landmarks)} landmarks, "
+          f"pose correctives: {model.posedirs is not None}; torch {torch.__version__}, "
+          f"{args.threads} threads, {model.dtype}, CPU")
+    print("ms per call, median (best) of 7 interleaved rounds")
+    print(f"{'batch':>5} | {'smplx fwd':>16} {'fast fwd':>16} {'ratio':>6} | "
+          f"{'smplx fwd+bwd':>16} {'fast fwd+bwd':>16} {'ratio':>6}")
+
+    def cell(row, name):
+        return f"{row[name + '_ms']:.3f} ({row[name + '_best_ms']:.3f})"
+
     for row in benchmark(model, threads=args.threads, repeats=args.repeats):
-        print(f"{row['batch']:>5} {row['smplx_forward_ms']:>10.3f} {row['fast_forward_ms']:>9.3f} "
-              f"{row['smplx_forward_ms'] / row['fast_forward_ms']:>5.1f}x "
-              f"{row['smplx_forward_backward_ms']:>10.3f} {row['fast_forward_backward_ms']:>9.3f} "
-              f"{row['smplx_forward_backward_ms'] / row['fast_forward_backward_ms']:>5.1f}x")
+        print(f"{row['batch']:>5} | {cell(row, 'smplx_forward'):>16} "
+              f"{cell(row, 'fast_forward'):>16} "
+              f"{row['smplx_forward_ms'] / row['fast_forward_ms']:5.1f}x | "
+              f"{cell(row, 'smplx_forward_backward'):>16} "
+              f"{cell(row, 'fast_forward_backward'):>16} "
+              f"{row['smplx_forward_backward_ms'] / row['fast_forward_backward_ms']:5.1f}x")
     return 0
 
 

@@ -25,7 +25,7 @@ from .body_model import SMPL_JOINT_NAMES, BodyModel
 __all__ = [
     "LAYOUTS", "HEAD_POINTS", "TORSO_POINTS", "END_POINTS", "BODY25_BONES", "KEYPOINT_SOURCES",
     "KEYPOINT_ROTATION_JOINT", "layout_for_count", "keypoint_index", "keypoint_names_to_index",
-    "keypoint_regressor", "keypoint_mask", "keypoint_rotation_joints",
+    "keypoint_regressor", "keypoint_mask", "keypoint_rotation_joints", "regress_keypoints",
 ]
 
 LAYOUTS: dict[str, tuple[str, ...]] = {
@@ -168,6 +168,13 @@ def keypoint_regressor(model: BodyModel, layout: str,
         for source, weight in sources:
             regressor[row, columns[source]] += weight
     return regressor
+
+
+def regress_keypoints(regressor: torch.Tensor, joints: torch.Tensor,
+                      landmarks: torch.Tensor) -> torch.Tensor:
+    """Keypoints (B,K,3) from a (K,24+L) regressor, joints (B,24,3) and landmarks (B,L,3)
+    (e.g. a ForwardOutput's); the BODY_25 3D joints are this with the 'body25' regressor."""
+    return regressor @ torch.cat([joints, landmarks], dim=1)
 
 
 def keypoint_rotation_joints(layout: str = "body25") -> tuple[int, ...]:

@@ -15,6 +15,7 @@ loaded, 2 for an invalid parameter value.
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import math
 import os
 import signal
@@ -30,10 +31,11 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
@@ -45,6 +47,7 @@ from msg_adapters.inputs import INPUT_TYPES, AdapterError, message_class
 from mfpm_ros.body_model import OPEN_MODEL, ModelFileError
 from mfpm_ros.pipeline import DEVICE_CHOICES, LAYOUT_CHOICES, Pipeline, PipelineSettings
 
+RCLError = _rclpy.RCLError       # what rcl raises for unusable --ros-args
 NODE_NAME = "mfpm"
 QOS_CHOICES = ("reliable", "best_effort")
 DROP_POLICIES = ("latest", "none")
@@ -458,9 +461,15 @@ def main(args: list[str] | None = None) -> int:
         stop.set()
 
     node: MfpmNode | None = None
+    # `kill -USR1 <pid>` prints every thread's stack: the way to see what a busy node is doing.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     previous_handlers = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     logger = rclpy.logging.get_logger(NODE_NAME)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RCLError as error:       # a malformed --ros-args (remap rule, params file, ...)
+        logger.error(f"cannot start: {error}")
+        return 2
     try:
         try:
             node = MfpmNode()

@@ -107,7 +107,7 @@ def _reconstruct_ndarray(subtype, shape, typecode):
     Only the base ndarray class is allowed (a subclass would run its ``__array_finalize__``)."""
     if subtype is not np.ndarray:
         raise UnsafePickleError(f"_reconstruct of {subtype!r} (only numpy.ndarray)")
-    return _np_multiarray._reconstruct(np.ndarray, shape, _checked_dtype_spec(typecode))
+    return _np_multiarray._reconstruct(np.ndarray, shape, _make_dtype(typecode))
 
 
 def _checked_dtype_spec(spec):
@@ -121,8 +121,13 @@ def _checked_dtype_spec(spec):
 
 
 def _make_dtype(spec, align=False, copy=False):
-    """``numpy.dtype(spec, align, copy)`` for a type string such as ``'f8'`` or ``'<i4'``."""
-    return np.dtype(_checked_dtype_spec(spec), align=bool(align), copy=bool(copy))
+    """``numpy.dtype(spec, align, copy)`` for a type string such as ``'f8'`` or ``'<i4'``.
+    Object dtypes are refused: model files hold numbers and text, and an object array's
+    payload would be whatever the pickle builds."""
+    dtype = np.dtype(_checked_dtype_spec(spec), align=bool(align), copy=bool(copy))
+    if dtype.hasobject:
+        raise UnsafePickleError(f"numpy object dtype {spec!r} (model arrays hold numbers)")
+    return dtype
 
 
 def _make_scalar(dtype, data=None):
@@ -172,7 +177,7 @@ def _make_frozenset(items=()):
 
 def _checked_hashables(items):
     if not isinstance(items, (list, tuple, set, frozenset)):
-        raise UnsafePickleError(f"set from {type(items).__name__} (only a list)")
+        raise UnsafePickleError(f"set from {type(items).__name__} (only a list or tuple)")
     return items
 
 
@@ -246,6 +251,8 @@ class _RestrictedUnpickler(pickle._Unpickler):  # noqa: SLF001 - the pure-Python
                 raise UnsafePickleError(f"state of {inst.source} is not a dict")
             inst.state.update(state)
         elif type(inst) is np.ndarray or isinstance(inst, np.dtype):
+            if type(inst) is np.ndarray and _state_dtype_has_object(state):
+                raise UnsafePickleError("numpy object array (model arrays hold numbers)")
             inst.__setstate__(state)  # numpy's C code: copies raw data / dtype fields
         else:
             raise UnsafePickleError(f"refused state update of {_describe(inst)}")
@@ -261,6 +268,14 @@ class _RestrictedUnpickler(pickle._Unpickler):  # noqa: SLF001 - the pure-Python
     dispatch[pickle.OBJ[0]] = _refuse
     dispatch[pickle.PERSID[0]] = _refuse
     dispatch[pickle.BINPERSID[0]] = _refuse
+
+
+def _state_dtype_has_object(state) -> bool:
+    """An ndarray state is (version, shape, dtype, is_fortran, data) or without version."""
+    if not isinstance(state, tuple):
+        return True
+    dtypes = [part for part in state if isinstance(part, np.dtype)]
+    return len(dtypes) != 1 or dtypes[0].hasobject
 
 
 def _describe(obj) -> str:
@@ -338,14 +353,15 @@ def safe_loads(data: bytes, *, source: str = "<bytes>") -> Any:
         raise UnsafePickleError(f"{source}: unsafe pickle, not loaded: {exc}") from None
     except ModelFileError as exc:
         raise ModelFileError(f"{source}: {exc}") from None
-    except (EOFError, pickle.UnpicklingError) as exc:
-        raise ModelFileError(f"{source}: truncated or corrupt pickle ({exc or 'ran out of input'})") from None
+    except EOFError:
+        raise ModelFileError(f"{source}: truncated pickle (ran out of data)") from None
     except RecursionError:
         raise ModelFileError(f"{source}: pickle nested too deeply") from None
     except MemoryError:
         raise ModelFileError(f"{source}: pickle asks for more memory than is available") from None
-    except Exception as exc:  # noqa: BLE001 - whatever a malformed stream triggers
-        raise ModelFileError(f"{source}: corrupt pickle ({type(exc).__name__}: {exc})") from None
+    except Exception as exc:  # noqa: BLE001 - whatever a cut or damaged stream triggers
+        raise ModelFileError(f"{source}: truncated or corrupt pickle "
+                             f"({type(exc).__name__}: {exc})") from None
 
 
 def safe_load_pickle(path: str | os.PathLike) -> dict:

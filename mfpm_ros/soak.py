@@ -39,9 +39,9 @@ class SoakResult:
     drop_policy: str
     frames_in: int = 0              # /keypoints published by the player
     frames_out: int = 0             # /mfpm/joints recorded
-    node_frames_in: int = 0         # the node's counters (last /diagnostics)
-    node_dropped: int = 0
-    node_rejected: int = 0
+    node_frames_in: int = 0         # the node's counters (last /diagnostics): frames processed,
+    node_dropped: int = 0           # frames skipped to stay current (drop_policy latest),
+    node_rejected: int = 0          # malformed frames
     latency_ms: dict = field(default_factory=dict)      # p50, p95, p99, max
     rss_mb: dict = field(default_factory=dict)          # start (after warm-up), end, peak
     rss_samples_mb: list = field(default_factory=list)  # [(seconds, MB)]
@@ -55,8 +55,8 @@ class SoakResult:
         lat = self.latency_ms
         return "\n".join([
             f"mfpm_soak: {self.minutes:g} min, drop_policy {self.drop_policy}",
-            f"  frames in {self.frames_in} (node received {self.node_frames_in}), out "
-            f"{self.frames_out}, dropped {self.node_dropped}, rejected {self.node_rejected}",
+            f"  frames in {self.frames_in}, out {self.frames_out}; the node processed "
+            f"{self.node_frames_in}, dropped {self.node_dropped}, rejected {self.node_rejected}",
             f"  latency (node receipt -> output delivered) p50 {lat.get('p50', float('nan')):.1f} ms, "
             f"p95 {lat.get('p95', float('nan')):.1f} ms, p99 {lat.get('p99', float('nan')):.1f} ms, "
             f"max {lat.get('max', float('nan')):.1f} ms",

@@ -26,8 +26,9 @@ CAMERA_PARAMETERS = {"focal_length_px": 900.0, "image_width": 1280, "image_heigh
 def node_command(namespace: str, parameters: dict, extra: Sequence[str] = ()) -> list[str]:
     """mfpm_node in `namespace`, its /diagnostics remapped into the namespace so several test
     nodes on one domain never mix their counters."""
-    command = [PYTHON, "-m", "mfpm_ros.node", *extra, "--ros-args",
-               "-r", f"__ns:={namespace}", "-r", f"/diagnostics:={namespace}/diagnostics"]
+    command = [PYTHON, "-m", "mfpm_ros.node", *extra, "--ros-args"]
+    if namespace:   # "" = the root namespace (/mfpm, /diagnostics)
+        command += ["-r", f"__ns:={namespace}", "-r", f"/diagnostics:={namespace}/diagnostics"]
     for name, value in parameters.items():
         command += ["-p", f"{name}:={_cli_value(value)}"]
     return command
@@ -61,7 +62,8 @@ class NodeUnderTest:
         self.joints = self.ros.collect(f"{self.fqn}/joints", PoseArray, qos=1000)
         self.markers = self.ros.collect(f"{self.fqn}/markers", MarkerArray, qos=1000)
         self.smpl = self.ros.collect(f"{self.fqn}/smpl", Float32MultiArray, qos=1000)
-        self.diagnostics = self.ros.collect(f"{ns}/diagnostics", DiagnosticArray, qos=100)
+        self.diagnostics_topic = f"{ns}/diagnostics"
+        self.diagnostics = self.ros.collect(self.diagnostics_topic, DiagnosticArray, qos=100)
         # Deep enough that a fast burst is never overwritten before DDS delivers it.
         self.publisher = self.ros.publisher(f"{ns}/keypoints", self.message_type, qos=20000)
 
@@ -77,10 +79,13 @@ class NodeUnderTest:
             return self.ros.node.count_publishers(f"{self.fqn}/joints") > 0
         wait_until(started, remaining(), f"{self.fqn} to start")
         self.ros.wait_for_subscribers(self.publisher, timeout_s=remaining())
-        for topic in ("joints", "markers", "smpl"):
-            wait_until(lambda: self.ros.node.count_subscribers(f"{self.fqn}/{topic}") > 0
-                       and self.ros.node.count_publishers(f"{self.fqn}/{topic}") > 0,
-                       remaining(), f"{self.fqn}/{topic} to connect")
+        topics = [f"{self.fqn}/{name}" for name in ("joints", "markers", "smpl")]
+        for topic in topics + [self.diagnostics_topic]:
+            wait_until(lambda: self.ros.node.count_subscribers(topic) > 0
+                       and self.ros.node.count_publishers(topic) > 0,
+                       remaining(), f"{topic} to connect")
+        # The first report proves the diagnostics path is matched end to end.
+        wait_until(lambda: self.diagnostics, remaining(), f"a report on {self.diagnostics_topic}")
 
     def publish(self, msg) -> None:
         self.publisher.publish(msg)
@@ -90,9 +95,21 @@ class NodeUnderTest:
         def done() -> bool:
             self.process.assert_running()
             return min(len(self.joints), len(self.smpl), len(self.markers)) >= count
-        wait_until(done, timeout_s,
-                   f"{count} outputs from {self.fqn} (joints {len(self.joints)}, "
-                   f"smpl {len(self.smpl)}, markers {len(self.markers)})")
+        try:
+            wait_until(done, timeout_s, f"{count} outputs from {self.fqn}")
+        except TimeoutError as error:
+            raise TimeoutError(f"{error} (joints {len(self.joints)}, smpl {len(self.smpl)}, "
+                               f"markers {len(self.markers)}); the node's threads:\n"
+                               f"{self.stacks()}") from None
+
+    def stacks(self) -> str:
+        """The node's log tail after asking it for every thread's stack (SIGUSR1)."""
+        import signal
+
+        if self.process.running():
+            self.process.process.send_signal(signal.SIGUSR1)
+            time.sleep(1.0)
+        return self.process.output()[-6000:]
 
     def clear(self) -> None:
         for received in (self.joints, self.markers, self.smpl, self.diagnostics):

@@ -413,7 +413,9 @@ def test_smpl_mesh_gets_smplx_landmark_vertices(tmp_path):
 
 def test_num_betas_and_float64(tmp_path):
     path = write_npz(tmp_path / "m.npz", synthetic_smpl_arrays(seed=5, num_shape=16))
-    assert load_body_model(path, num_betas=16).shapedirs.shape[2] == 16
+    sixteen = load_body_model(path, num_betas=16)
+    assert sixteen.shapedirs.shape[2] == 16
+    assert sixteen.smplx_layer().num_betas == 16  # smplx alone would cut it to 10
     assert load_body_model(path, num_betas=300).num_betas == 16
     model = load_body_model(path, dtype=torch.float64)
     assert model.v_template.dtype == torch.float64 and model.parents.dtype == torch.long
@@ -550,7 +552,20 @@ def test_truncated_pickle(tmp_path, fraction):
     data = full.read_bytes()
     path = tmp_path / "cut.pkl"
     path.write_bytes(data[: int(len(data) * fraction)])
-    assert "truncated or corrupt" in _error(path) or "corrupt pickle" in _error(path)
+    assert "truncated" in _error(path)
+
+
+def test_npz_that_is_not_an_archive(tmp_path):
+    npy = tmp_path / "array.npz"
+    with open(npy, "wb") as f:
+        np.save(f, np.zeros(3))
+    assert "single .npy array" in _error(npy)
+    pickled = tmp_path / "pickled.npz"
+    pickled.write_bytes(pickle.dumps({"v_template": np.zeros((3, 3))}))
+    assert "not a readable .npz" in _error(pickled)
+    text = tmp_path / "text.npz"
+    text.write_text("hello")
+    _error(text)
 
 
 def test_not_a_pickle(tmp_path):

@@ -11,7 +11,7 @@ from mfpm_ros.forward import KeypointForward
 from mfpm_ros.keypoints import (
     BODY25_BONES, END_POINTS, HEAD_POINTS, KEYPOINT_SOURCES, LAYOUTS, TORSO_POINTS,
     keypoint_index, keypoint_mask, keypoint_names_to_index, keypoint_regressor,
-    keypoint_rotation_joints, layout_for_count)
+    keypoint_rotation_joints, layout_for_count, regress_keypoints)
 from test_body_model import synthetic_smpl_arrays, write_npz
 
 X, Y, Z = 0, 1, 2
@@ -29,8 +29,9 @@ def rest(model):
     zeros = [torch.zeros(1, n) for n in (model.num_betas, 3, 69, 3)]
     with torch.no_grad():
         out = fast(*zeros)
-    points = keypoint_regressor(model, "body25") @ torch.cat([out.joints[0], out.landmarks[0]])
-    named = dict(zip(LAYOUTS["body25"], points.numpy()))
+    points = regress_keypoints(keypoint_regressor(model, "body25"), out.joints, out.landmarks)
+    assert points.shape == (1, 25, 3)
+    named = dict(zip(LAYOUTS["body25"], points[0].numpy()))
     joints = {name: out.joints[0, i].numpy() for i, name in enumerate(model.joint_names)}
     return named, joints
 

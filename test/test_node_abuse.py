@@ -55,7 +55,7 @@ def nodes(ros, ros_domain):
     finally:
         for node in started.values():
             code = node.process.stop()
-            output = node.process.output()
+            output = node.process.log_path.read_text(errors="replace")
             if code != 0 or "Traceback" in output:
                 print(f"--- {node.fqn} exited {code}:\n{output[-4000:]}")
 

@@ -161,7 +161,7 @@ def test_play_node_record_reproduces_the_replay(short_bag, tmp_path, ros_process
     node = ros_process([PYTHON, "-m", "mfpm_ros.node", "--ros-args", "-p", "drop_policy:=none",
                         "-p", "focal_length_px:=900.0"])
     recorder = ros_process(record(recorded, "--topics", *NODE_OUTPUTS,
-                                  f"--stop-after=/mfpm/joints={frames}"))
+                                  *(f"--stop-after={t}={frames}" for t in NODE_OUTPUTS[:3])))
     for topic in ("/mfpm/joints", "/mfpm/smpl", "/mfpm/markers"):
         wait_for_line(recorder, f"recording {topic}")
     player = ros_process(play(short_bag, "--topics", "/camera_info", "/keypoints",
@@ -179,4 +179,5 @@ def test_play_node_record_reproduces_the_replay(short_bag, tmp_path, ros_process
     offline_score = evaluate(offline, truth, by="stamp")
     assert online_score.people_matched == offline_score.people_matched
     assert online_score.mean_pa_mpjpe_mm == pytest.approx(offline_score.mean_pa_mpjpe_mm, abs=5.0)
-    assert open_bag(recorded).count("/mfpm/smpl") == frames
+    live_bag = open_bag(recorded)
+    assert live_bag.count("/mfpm/smpl") == live_bag.count("/mfpm/markers") == frames

@@ -184,12 +184,20 @@ def test_codecs_encode_only_latin1(tmp_path):
     _assert_refused(_write(tmp_path, data), tmp_path / "never", "only latin1")
 
 
-def test_dtype_from_object_and_object_scalar(tmp_path):
+def test_dtype_from_object_and_object_arrays(tmp_path):
     data = b"\x80\x02cnumpy\ndtype\ncnumpy\nndarray\n\x85R."
     _assert_refused(_write(tmp_path, data, "a.pkl"), tmp_path / "never", "dtype spec")
     data = (b"\x80\x02cnumpy.core.multiarray\nscalar\ncnumpy\ndtype\n" + _text("O")
             + b"\x85R" + _text("x") + b"\x86R.")
-    _assert_refused(_write(tmp_path, data, "b.pkl"), tmp_path / "never", "numpy scalar")
+    _assert_refused(_write(tmp_path, data, "b.pkl"), tmp_path / "never", "object dtype")
+    # an object array would carry whatever the pickle builds; model arrays hold numbers
+    marker = tmp_path / "ran"
+    array = np.array([1, _Reduce(os.system, _touch_command(marker))], dtype=object)
+    for protocol in (2, 5):
+        _assert_refused(_write(tmp_path, pickle.dumps(array, protocol=protocol), "c.pkl"),
+                        marker, "object dtype")
+    _assert_refused(_write(tmp_path, pickle.dumps(np.array([1, "a"], dtype=object)), "d.pkl"),
+                    marker, "object")
 
 
 @pytest.mark.parametrize("opcode_stream", [

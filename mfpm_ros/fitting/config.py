@@ -41,6 +41,11 @@ class FitConfig:
     # `try_both_orient`].
     smplify_flip_test: bool = False
     optimizer: str = "lm"               # 'lm' (Levenberg-Marquardt) | 'lbfgs' | 'adam' [measured]
+    # torch intra-op threads during a fit (set, then restored; None leaves torch's setting).
+    # Every op here is tiny, so threads only add synchronisation: on the 2-core machine with
+    # other work running, a cold fit took 1.8 s with 2 threads against 0.17 s with 1, and about
+    # the same when it was idle [measured]. One thread also leaves a core to DDS and the node.
+    threads: int | None = 1
 
     # --- scale --------------------------------------------------------------------------------
     reference_height_px: float = 224.0  # [SMPLify/SPIN] see module docstring
@@ -75,6 +80,13 @@ class FitConfig:
     # identically for a body and its 180-degree turn, so the limbs must first bend. Batching two
     # candidates costs almost nothing [measured].
     flip_test_after_steps: int = 4
+    # The torso's 2D shape gives the size of the body's turn about its vertical axis but not
+    # its sign (a body turned +a or -a projects alike: the depth-reflection ambiguity). Both
+    # signs are fitted when the turn is at least this far from a frontal or back view (closer,
+    # the two nearly coincide), and the lower total energy after stage 3 is kept; for side-on
+    # bodies the paper's flip test (E_o) decides instead [measured: a gradient fit of the torso
+    # from a frontal start cannot turn the body, cos(yaw) has no slope at yaw = 0].
+    yaw_sign_min_deg: float = 20.0
 
     # --- stage 3: body, SMPLify's annealing ------------------------------------------------------
     # [SMPLify] fit_3d.py: opt_weights = zip([4.04e2, 4.04e2, 57.4, 4.78], [1e2, 5e1, 1e1, .5e1])
@@ -88,9 +100,17 @@ class FitConfig:
     use_interpenetration: bool = True
 
     # --- built-in pose prior (used when no GMM file is given) ------------------------------------
-    # Residual = pose weight * sqrt(0.5) * theta / neutral_sigma_rad per pose component: the
-    # "weak pull to neutral"; with the final weight 4.78 a joint 30 degrees off neutral costs
-    # about as much as a 2-reference-pixel error at one keypoint [measured].
+    # Residual = pose weight * sqrt(0.5) * (theta - neutral) / sigma per pose component: the
+    # "weak pull to neutral" (a relaxed standing pose, priors.NEUTRAL_POSE_DEG), in the form of
+    # SMPLify's 0.5 * Mahalanobis energy so the annealed weights mean the same. sigma is
+    # neutral_sigma_range_fraction of the component's anatomical range (so the spine, with a
+    # small range, is stiff and the hips and shoulders are loose); with the final weight 4.78 a
+    # hip 30 degrees off neutral costs about as much as a 1-reference-pixel error at 4
+    # keypoints. 0.4 measured on synthetic fits: 0.15 / 0.25 / 0.4 / 0.75 gave PA-MPJPE 94 / 90
+    # / 84 / 83 mm on noisy frames and 0.4 keeps the noise-free front-view fit at ~10 mm (0.75:
+    # worse, the depth of the pelvis drifts). neutral_sigma_rad (one width for all) is used
+    # when the fraction is 0.
+    neutral_sigma_range_fraction: float = 0.4
     neutral_sigma_rad: float = 1.0
     # Range limits (anatomical ranges, see priors.py) act with this constant residual weight per
     # radian of violation, not annealed: they are limits, not a preference [measured].

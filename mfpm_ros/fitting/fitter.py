@@ -132,12 +132,25 @@ class Fitter:
         self.range_hi = torch.as_tensor(hi)
         self.neutral_pose_np = Pr.neutral_pose_rad()
         self.neutral_pose = torch.as_tensor(self.neutral_pose_np)
+        self._range_width = self.range_hi - self.range_lo
+        self._sigma_cache: tuple | None = None
         self._layouts: dict[str, LayoutInfo] = {}
         self._output = keypoint_regressor(self.model64, "body25", self.landmark_names,
                                           allow_missing=True)
         self._output_rotation_joints = torch.as_tensor(keypoint_rotation_joints("body25"))
         surface = model.surface_vertex_count
         self._surface = surface if surface and surface > 0 else model.num_vertices
+
+    def neutral_sigma(self, config: FitConfig) -> torch.Tensor:
+        """(69,) width of the neutral pull per pose component (see FitConfig)."""
+        key = (config.neutral_sigma_rad, config.neutral_sigma_range_fraction)
+        if self._sigma_cache is None or self._sigma_cache[0] != key:
+            if config.neutral_sigma_range_fraction > 0:
+                sigma = (config.neutral_sigma_range_fraction * self._range_width).clamp(min=0.05)
+            else:
+                sigma = torch.full((69,), float(config.neutral_sigma_rad), dtype=torch.float64)
+            self._sigma_cache = (key, sigma)
+        return self._sigma_cache[1]
 
     # --- per-layout setup --------------------------------------------------------------------
 
@@ -228,6 +241,17 @@ class Fitter:
         height is redone cold. Raises ValueError only for an unknown layout or an array whose
         shape is not (P, K, 3) with K the layout's size (a caller error, not bad data).
         """
+        threads = self.config.threads
+        previous = torch.get_num_threads()
+        if threads is not None and threads > 0 and threads != previous:
+            torch.set_num_threads(threads)
+        try:
+            return self._fit(keypoints, layout, camera, init, with_vertices)
+        finally:
+            if torch.get_num_threads() != previous:
+                torch.set_num_threads(previous)
+
+    def _fit(self, keypoints, layout, camera, init, with_vertices) -> list[FitResult]:
         started = time.perf_counter()
         info = self.layout_info(layout)
         kp = np.asarray(keypoints, dtype=np.float64)
@@ -277,17 +301,27 @@ class Fitter:
         n = len(people)
         p0 = start.params[good]
         depth = start.depth[good]
-        # stage 2 candidates: the body turned about its vertical axis, for side-on people
-        if cfg.use_orientation_term:
-            flip = start.side_on[good]
+        # Orientation candidates (a second row per person that has one):
+        # * side-on and MFPM's stage 2 on: the paper's 180-degree turn, decided by E_o;
+        # * SMPLify's test instead: the 180-degree turn when the shoulders are narrow, decided
+        #   by the total energy after stage 3;
+        # * otherwise, for an oblique view: the other sign of the closed-form turn (the torso
+        #   cannot tell them apart), decided by the total energy after stage 3.
+        turn = np.zeros(n, bool)
+        if cfg.use_orientation_term and len(info.end_rows_t):
+            turn = start.side_on[good].copy()
         elif cfg.smplify_flip_test:
-            flip = start.shoulders_narrow[good]
-        else:
-            flip = np.zeros(n, bool)
-        if len(info.end_rows_t) == 0 and cfg.use_orientation_term:
-            flip = np.zeros(n, bool)
-        owner = list(range(n)) + [b for b in range(n) if flip[b]]
-        p = np.concatenate([p0, S.turned_about_vertical(p0[flip], info)]) if flip.any() else p0
+            turn = start.shoulders_narrow[good].copy()
+        yaw = start.yaw[good]
+        off_axis = np.degrees(np.minimum(yaw, np.pi - yaw)) >= cfg.yaw_sign_min_deg
+        # side-on bodies are the orientation stage's: with it off they keep the plain fit
+        mirror = off_axis & ~turn & ~start.side_on[good]
+        by_e_o = turn if cfg.use_orientation_term else np.zeros(n, bool)
+        alt = turn | mirror
+        owner = list(range(n)) + [b for b in range(n) if alt[b]]
+        angle = np.where(turn, np.pi, -2.0 * yaw)[alt]
+        p = np.concatenate([p0, S.turned_about_vertical(p0[alt], info, angle)]) if alt.any() \
+            else p0
         own = torch.as_tensor(owner)
         all_targets = FrameTargets(torch.as_tensor(target[people]), torch.as_tensor(weight[people]))
         targets = all_targets.select(own)
@@ -298,59 +332,58 @@ class Fitter:
         t1 = time.perf_counter()
         params, used = S.torso_stage(self, info, camera, targets,
                                      params, torch.as_tensor(depth[owner]), cfg)
-        iter_rows = {"torso": used}
         timing["torso"] = (time.perf_counter() - t0) * 1e3
         # stage 3, with the MFPM orientation decision after `flip_test_after_steps` steps
         steps = len(cfg.pose_prior_weights)
-        decide_at = min(max(cfg.flip_test_after_steps, 0), steps) if cfg.use_orientation_term else None
-        body_used = torch.zeros(len(owner), dtype=torch.long)
-        damping = None
+        decide_at = min(max(cfg.flip_test_after_steps, 0), steps)
+        rows = {"params": params, "body": torch.zeros(len(owner), dtype=torch.long),
+                "torso": used, "damping": None}
         alt_energy = [math.nan] * n
-        candidates = len(owner) > n
+        pending_e_o = {b for b in range(n) if alt[b] and by_e_o[b]}
+        pending_total = {b for b in range(n) if alt[b] and not by_e_o[b]}
+
+        def decide(persons: set, score: torch.Tensor) -> None:
+            """Keep each of ``persons``' best-scoring row; undecided rows stay."""
+            nonlocal owner, targets
+            keep = S.choose_orientation(owner, score, n)
+            for b in persons:
+                other = [c for c in range(len(owner)) if owner[c] == b and c != keep[b]]
+                alt_energy[b] = float(score[other[0]])
+            order = [keep[b] if b in persons else b for b in range(n)]
+            order += [c for c in range(n, len(owner)) if owner[c] not in persons]
+            index = torch.as_tensor(order)
+            for key, value in rows.items():
+                if value is not None:
+                    rows[key] = value[index]
+            owner = [owner[c] for c in order]
+            targets = targets.select(index)
+
         for step in range(steps + 1):
-            if candidates and decide_at == step:
+            if pending_e_o and decide_at == step:
                 t2 = time.perf_counter()
-                score = S.orientation_energy(self, info, camera, targets, params)
+                score = S.orientation_energy(self, info, camera, targets, rows["params"])
                 no_ends = targets.weight[:, info.end_rows_t].sum(-1) <= 0
                 if bool(no_ends.any()):
-                    # no wrist or ankle seen: E_o cannot tell; use E_B of the two instead
-                    eb = Objective(self, info, camera, targets, params, torch.zeros(0, dtype=torch.long),
-                                   S.body_terms(info, cfg, min(step, steps - 1)))
-                    joint_e = eb.energies(params[:, :0])["joints"]
-                    score = torch.where(no_ends, joint_e, score)
-                keep = S.choose_orientation(owner, score, n)
-                for b in range(n):
-                    other = [c for c in range(len(owner)) if owner[c] == b and c != keep[b]]
-                    if other:
-                        alt_energy[b] = float(score[other[0]])
-                params, targets = params[keep], targets.select(torch.as_tensor(keep))
-                body_used = body_used[keep]
-                damping = None if damping is None else damping[keep]
-                iter_rows = {k: v[keep] for k, v in iter_rows.items()}
-                owner, candidates = list(range(n)), False
+                    # no wrist or ankle seen: E_o cannot tell; the fit's E_B decides instead
+                    score = torch.where(no_ends, self._energy(info, camera, targets, rows["params"],
+                                                              min(step, steps - 1), "joints"), score)
+                decide(pending_e_o, score)
+                pending_e_o = set()
                 timing["orientation"] += (time.perf_counter() - t2) * 1e3
             if step == steps:
                 break
             t2 = time.perf_counter()
-            params, used, damping = S.body_step(self, info, camera, targets, params, cfg, step,
-                                                damping)
-            body_used += used
+            rows["params"], used, rows["damping"] = S.body_step(
+                self, info, camera, targets, rows["params"], cfg, step, rows["damping"])
+            rows["body"] = rows["body"] + used
             timing["body"] += (time.perf_counter() - t2) * 1e3
-        iter_rows["body"] = body_used
-        if candidates:
-            # SMPLify's test: both orientations fully fitted, the lower total energy kept
+        if pending_total:
+            # both signs / both orientations fully fitted: the lower total energy is kept
             t2 = time.perf_counter()
-            obj = Objective(self, info, camera, targets, params, torch.zeros(0, dtype=torch.long),
-                            S.body_terms(info, cfg, steps - 1))
-            total = sum(obj.energies(params[:, :0]).values())
-            keep = S.choose_orientation(owner, total, n)
-            for b in range(n):
-                other = [c for c in range(len(owner)) if owner[c] == b and c != keep[b]]
-                if other:
-                    alt_energy[b] = float(total[other[0]])
-            params, targets = params[keep], targets.select(torch.as_tensor(keep))
-            iter_rows = {k: v[keep] for k, v in iter_rows.items()}
+            decide(pending_total, self._energy(info, camera, targets, rows["params"], steps - 1))
             timing["orientation"] += (time.perf_counter() - t2) * 1e3
+        params = rows["params"]
+        iter_rows = {"torso": rows["torso"], "body": rows["body"]}
         # stage 4
         if cfg.use_head_term and len(info.head_rows_t) and len(info.head_free):
             t2 = time.perf_counter()
@@ -359,10 +392,18 @@ class Fitter:
             timing["head"] = (time.perf_counter() - t2) * 1e3
         for key, value in iter_rows.items():
             iters[key] = value
-        flipped = [bool(flip[b]) for b in range(n)]
+        flipped = [bool(alt[b]) for b in range(n)]
         self._finish(people, params, targets, info, camera, results, with_vertices, timing,
                      iters, extra={"orientation_candidates": flipped, "alt": alt_energy},
                      head=cfg.use_head_term)
+
+    def _energy(self, info, camera, targets, params, step: int, term: str | None = None):
+        """Energy (B,) of params (B,85) under annealing step ``step``'s terms: one term, or the
+        total when ``term`` is None."""
+        objective = Objective(self, info, camera, targets, params,
+                              torch.zeros(0, dtype=torch.long), S.body_terms(info, self.config, step))
+        energies = objective.energies(params[:, :0])
+        return energies[term] if term is not None else sum(energies.values())
 
     # warm: final stage only
     def _fit_warm(self, ids, inits, info, camera, target, weight, results, with_vertices):

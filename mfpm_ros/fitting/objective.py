@@ -98,6 +98,17 @@ class Objective:
         step[free < BETAS.stop] = config.lm_max_step_beta
         return step
 
+    def bounds(self) -> tuple[Tensor, Tensor]:
+        """(lower (n,), upper (n,)) of the free parameters: the anatomical range limits of the
+        body joints (priors.JOINT_RANGES_DEG), unbounded elsewhere."""
+        lower = torch.full((len(self.free),), -float("inf"), dtype=torch.float64)
+        upper = torch.full((len(self.free),), float("inf"), dtype=torch.float64)
+        pose = (self.free >= POSE.start) & (self.free < POSE.stop)
+        k = self.free[pose] - POSE.start
+        lower[pose] = self.f.range_lo[k]
+        upper[pose] = self.f.range_hi[k]
+        return lower, upper
+
     def params(self, x: Tensor, idx: Tensor | None = None) -> Tensor:
         """Free entries x (..., B, n) -> full parameters (..., B, 85)."""
         base = self.base0 if idx is None else self.base0[idx]
@@ -139,7 +150,7 @@ class Objective:
                 out["pose_prior"] = Pr.gmm_residuals(pose, f.gmm, t.pose_weight)
             else:
                 out["pose_prior"] = Pr.neutral_residuals(pose, f.neutral_pose, t.pose_weight,
-                                                         cfg.neutral_sigma_rad)
+                                                         f.neutral_sigma(cfg))
         if t.range_weight > 0 and f.gmm is None:
             out["range"] = Pr.range_residuals(pose, f.range_lo, f.range_hi, t.range_weight)
         if t.angle_weight > 0:

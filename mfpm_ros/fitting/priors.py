@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -135,10 +136,11 @@ def range_residuals(body_pose: Tensor, lo: Tensor, hi: Tensor, weight: float) ->
     return weight * (torch.relu(body_pose - hi) + torch.relu(lo - body_pose))
 
 
-def neutral_residuals(body_pose: Tensor, neutral: Tensor, weight: float, sigma_rad: float
+def neutral_residuals(body_pose: Tensor, neutral: Tensor, weight: float, sigma_rad
                       ) -> Tensor:
     """(..., 69) -> (..., 69): ``weight * sqrt(0.5) * (theta - neutral) / sigma`` -- the weak
-    pull to a neutral pose, a single wide Gaussian in SMPLify's 0.5 * Mahalanobis form."""
+    pull to a neutral pose, a single wide Gaussian in SMPLify's 0.5 * Mahalanobis form.
+    sigma_rad: a float or (69,) per component."""
     return (weight * math.sqrt(0.5) / sigma_rad) * (body_pose - neutral)
 
 
@@ -254,6 +256,21 @@ class SphereSet:
     pairs: Tensor         # (P,2) long
     part_of: tuple[str, ...]
 
+    @cached_property
+    def pair_index(self) -> Tensor:
+        """(P,) index of each pair in a flattened (S,S) matrix."""
+        return self.pairs[:, 0] * len(self.part_of) + self.pairs[:, 1]
+
+    @cached_property
+    def pair_sum(self) -> Tensor:
+        """(S,P) with ones at (i,p) and (j,p): ``radius @ pair_sum`` = r_i + r_j per pair."""
+        m = torch.zeros(len(self.part_of), len(self.pairs), dtype=self.radius0.dtype,
+                        device=self.radius0.device)
+        cols = torch.arange(len(self.pairs), device=m.device)
+        m[self.pairs[:, 0], cols] = 1.0
+        m[self.pairs[:, 1], cols] += 1.0
+        return m
+
     def to(self, dtype, device) -> "SphereSet":
         return SphereSet(self.interp.to(dtype=dtype, device=device),
                          self.radius0.to(dtype=dtype, device=device),
@@ -288,6 +305,21 @@ for _side in ("left", "right"):
     _ADJACENT |= {("torso", f"{_side}_upper_arm"), ("torso", f"{_side}_thigh"),
                   (f"{_side}_upper_arm", f"{_side}_forearm"), (f"{_side}_forearm", f"{_side}_hand"),
                   (f"{_side}_thigh", f"{_side}_shin")}
+
+
+def _relevant(a: str, b: str) -> bool:
+    """Pairs of parts that can actually collide in a pose within the ranges: a forearm or hand
+    against anything, a leg against the other leg, a shin against the torso. (Head vs shin and
+    the like are left out: a pair costs work in every solver evaluation.)"""
+    ends = ("forearm", "hand")
+    if any(a.endswith(e) or b.endswith(e) for e in ends):
+        return True
+    legs = ("thigh", "shin")
+    if any(a.endswith(x) for x in legs) and any(b.endswith(x) for x in legs):
+        return a.split("_")[0] != b.split("_")[0]
+    return {a, b} in ({"torso", "left_shin"}, {"torso", "right_shin"})
+
+
 # Lower quantile of the surface's distance from the bone axis: a sphere inscribed in an
 # elliptical cross-section (the torso is wider than deep) rather than one bulging out of it, so
 # the penalty fires on clear penetration only [measured on the default model].
@@ -353,7 +385,7 @@ def build_spheres(model: BodyModel) -> SphereSet:
     for i in range(len(part_of)):
         for j in range(i + 1, len(part_of)):
             pi, pj = part_of[i], part_of[j]
-            if pi == pj or (pi, pj) in _ADJACENT or (pj, pi) in _ADJACENT:
+            if pi == pj or (pi, pj) in _ADJACENT or (pj, pi) in _ADJACENT or not _relevant(pi, pj):
                 continue
             if np.linalg.norm(centres[i] - centres[j]) < radius0[i] + radius0[j]:
                 continue                         # touching at rest: treated as adjacent
@@ -367,11 +399,18 @@ def build_spheres(model: BodyModel) -> SphereSet:
 def interpenetration_residuals(joints: Tensor, betas: Tensor, spheres: SphereSet, weight: float
                                ) -> Tensor:
     """E_sp: joints (..., 24, 3) posed, betas (..., NB) -> (..., P) = ``weight * relu(r_i + r_j -
-    |c_i - c_j|)`` (metres of overlap) over the sphere pairs."""
-    centres = spheres.interp @ joints                                       # (...,S,3)
-    radius = (spheres.radius0 + betas @ spheres.radius_dirs.T).clamp(min=0.005)  # (...,S)
-    i, j = spheres.pairs[:, 0], spheres.pairs[:, 1]
-    delta = centres.index_select(-2, i) - centres.index_select(-2, j)      # (...,P,3)
-    distance = torch.sqrt((delta * delta).sum(-1) + 1e-12)
-    overlap = radius.index_select(-1, i) + radius.index_select(-1, j) - distance
-    return weight * torch.relu(overlap)
+    |c_i - c_j|)`` (metres of overlap) over the sphere pairs.
+
+    Distances come from the Gram matrix of the S centres (one batched matmul) rather than from
+    P gathered differences: the solver evaluates thousands of rows at once, and the (rows, P, 3)
+    difference tensor cost more than everything else in an iteration [measured]."""
+    lead = joints.shape[:-2]
+    flat = joints.reshape(-1, joints.shape[-2], 3)                          # (N,24,3)
+    centres = torch.einsum("sj,njc->nsc", spheres.interp, flat)             # (N,S,3)
+    squared = (centres * centres).sum(-1)                                   # (N,S)
+    gram = (centres @ centres.transpose(1, 2)).flatten(1)                   # (N,S*S)
+    d2 = squared @ spheres.pair_sum - 2.0 * gram.index_select(1, spheres.pair_index)
+    distance = torch.sqrt(d2.clamp(min=1e-12))                              # (N,P)
+    radius = spheres.radius0 + betas.reshape(-1, betas.shape[-1]) @ spheres.radius_dirs.T
+    reach = radius.clamp(min=0.005) @ spheres.pair_sum                      # (N,P) r_i + r_j
+    return (weight * torch.relu(reach - distance)).view(*lead, -1)

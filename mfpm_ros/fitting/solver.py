@@ -46,19 +46,27 @@ def _residuals_and_jacobian(fun: ResidualFn, x: Tensor, idx: Tensor | None
 
 def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
                         damping: float | Tensor = 1e-3, rel_tol: float = 1e-5,
-                        max_step: Tensor | None = None, return_damping: bool = False):
+                        max_step: Tensor | None = None, lower: Tensor | None = None,
+                        upper: Tensor | None = None, return_damping: bool = False):
     """Minimise ``|fun(x)|^2`` per person. x0 (B,n) float64.
 
     ``damping``: Marquardt's lambda (scalar or (B,) per person, e.g. carried over from the
     previous annealing step). ``max_step`` (n,): largest change of each parameter per step; a
     longer Gauss-Newton step is shortened as a whole (a crude trust region: the range limits and
     the interpenetration term are flat inside and steep outside, so an unbounded step through
-    them is mostly rejected and wastes an iteration).
+    them is mostly rejected and wastes an iteration). ``lower``/``upper`` (n,): box bounds;
+    every iterate is projected into the box (projected Levenberg-Marquardt), which is how the
+    anatomical range limits act: a Gauss-Newton model cannot see a penalty that is zero inside
+    the range, so a penalty alone lets steps fly through the limit and be rejected.
     Returns (x (B,n), cost (B,), iterations used (B,) long[, damping (B,)]). Non-finite trial
     points are rejected like uphill ones, so a NaN never enters the state.
     """
     x = x0.clone()
     batch, n = x.shape
+    lo = None if lower is None else lower.to(x.dtype).view(1, -1)
+    hi = None if upper is None else upper.to(x.dtype).view(1, -1)
+    if lo is not None:
+        x = torch.maximum(torch.minimum(x, hi), lo)
     used = torch.zeros(batch, dtype=torch.long)
     mu = torch.as_tensor(damping, dtype=x.dtype).expand(batch).clone() if torch.is_tensor(damping) \
         else torch.full((batch,), float(damping), dtype=x.dtype)
@@ -97,6 +105,9 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
             shrink = (limit / delta.abs().clamp(min=1e-30)).amin(-1, keepdim=True).clamp(max=1.0)
             delta = delta * shrink
         x_try = xa + delta
+        if lo is not None:
+            x_try = torch.maximum(torch.minimum(x_try, hi), lo)
+            delta = x_try - xa
         r_try, jac_try = _residuals_and_jacobian(fun, x_try, sel)
         cost_try = (r_try * r_try).sum(-1)
         old = cost[idx]

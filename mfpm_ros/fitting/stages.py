@@ -38,9 +38,10 @@ def solve(objective: Objective, x0: Tensor, iterations: int, config: FitConfig,
     if config.optimizer == "lm":
         start = config.lm_initial_damping if damping is None else \
             damping.clamp(min=config.lm_initial_damping)
+        lower, upper = objective.bounds()
         return levenberg_marquardt(objective, x0, iterations, damping=start,
                                    rel_tol=config.lm_rel_tol, max_step=objective.max_step(config),
-                                   return_damping=True)
+                                   lower=lower, upper=upper, return_damping=True)
     budget = iterations * (config.lbfgs_iterations_factor if config.optimizer == "lbfgs" else 10)
     x, cost, used = gradient_solve(objective, x0, budget, method=config.optimizer, lr=config.adam_lr)
     return x, cost, used, torch.full_like(cost, config.lm_initial_damping)
@@ -57,6 +58,7 @@ class TorsoInit:
     depth: np.ndarray          # (P,) similar-triangles depth (m)
     side_on: np.ndarray        # (P,) MFPM's test: shoulders AND hips narrow
     shoulders_narrow: np.ndarray  # (P,) SMPLify's test: shoulders narrow
+    yaw: np.ndarray            # (P,) closed-form turn about the vertical axis, [0, pi]
 
 
 def torso_init(info, target: np.ndarray, weight: np.ndarray, camera: Camera, config: FitConfig,
@@ -84,6 +86,7 @@ def torso_init(info, target: np.ndarray, weight: np.ndarray, camera: Camera, con
     depth = np.ones(P)
     side = np.zeros(P, bool)
     narrow = np.zeros(P, bool)
+    yaws = np.zeros(P)
     w3s, w3h, h3 = info.shoulder_width, info.hip_width, info.torso_height
     root = info.rest_root
     centre3 = info.rest_torso_centre
@@ -129,18 +132,21 @@ def torso_init(info, target: np.ndarray, weight: np.ndarray, camera: Camera, con
         params[b, POSE] = neutral_pose
         params[b, TRANSL] = transl
         depth[b] = z
+        yaws[b] = yaw
         ok[b] = np.isfinite(params[b]).all()
         if not ok[b]:
             reason[b] = "torso initialisation not finite"
-    return TorsoInit(ok, reason, params, depth, side, narrow)
+    return TorsoInit(ok, reason, params, depth, side, narrow, yaws)
 
 
-def turned_about_vertical(params: np.ndarray, info) -> np.ndarray:
-    """The bodies turned 180 degrees about their own vertical axis through the torso centre:
-    ``R' = R Ry(pi)`` (right-multiplied: a turn in the body's frame). (B,85) -> (B,85)."""
+def turned_about_vertical(params: np.ndarray, info, angle) -> np.ndarray:
+    """The bodies turned by ``angle`` (rad, scalar or (B,)) about their own vertical axis
+    through the torso centre: ``R' = R Ry(angle)`` (right-multiplied: a turn in the body's
+    frame). pi is the paper's flip; -2 yaw mirrors the closed-form yaw. (B,85) -> (B,85)."""
     out = params.copy()
+    angle = np.broadcast_to(np.asarray(angle, dtype=np.float64), (len(params),))
     rotation = aa_to_matrix(params[:, ORIENT])                               # (B,3,3)
-    turned = rotation @ rot_y(math.pi)
+    turned = rotation @ np.stack([rot_y(a) for a in angle]) if len(params) else rotation
     offset = info.rest_torso_centre - info.rest_root
     out[:, ORIENT] = matrix_to_aa(turned)
     out[:, TRANSL] = params[:, TRANSL] + rotation @ offset - turned @ offset

@@ -1,2 +1,167 @@
+"""Tracker: each person's last fit, warm starts, expiry and resets on time jumps.
+
+``Tracker(fitter, TrackerConfig()).step(stamp_ns, keypoints (P,K,3), layout, camera,
+track_ids=None, with_vertices=False) -> list[FitResult]`` (one per input person, in order, with
+``track_id`` set for fitted people).
+
+* Association: by the input's track ids when given (strings; a numeric id keeps its number as
+  ``track_id``), otherwise by nearest 2D keypoints: the mean distance over the keypoints both
+  the detection and the track's last detection have, divided by the track's 2D torso height;
+  pairs are matched by the Hungarian method and kept below
+  ``TrackerConfig.association_max_rel_dist``.
+* A matched person is fitted warm from the track's last fit (``Fitter.fit(init=...)``: the
+  final stage only, few iterations, temporal smoothness); the fitter redoes it cold when the
+  warm fit's error is above its threshold. New people are fitted cold.
+* Tracks not seen for ``max_age_s`` expire. A stamp earlier than the previous one (a bag loop,
+  a simulator reset) or later by more than ``max_stamp_jump_s`` resets all tracks, and so does
+  a change of layout.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..keypoints import TORSO_POINTS
+from .camera import Camera
+from .config import TrackerConfig
+from .fitter import FitResult, Fitter
+
+
+@dataclass
+class _Track:
+    track_id: int
+    result: FitResult
+    keypoints: np.ndarray      # (K,3) the detection it was last fitted to
+    stamp_ns: int
+
+
 class Tracker:
-    pass
+    def __init__(self, fitter: Fitter, config: TrackerConfig | None = None) -> None:
+        self.fitter = fitter
+        self.config = config if config is not None else TrackerConfig()
+        self.tracks: dict[int, _Track] = {}
+        self._last_stamp_ns: int | None = None
+        self._layout: str | None = None
+        self._next_id = 0
+        self._external: dict[str, int] = {}
+        self.resets = 0              # how many times a time jump or layout change reset tracks
+
+    def reset(self) -> None:
+        """Forget all tracks (the next frame is fitted cold)."""
+        self.tracks.clear()
+        self._external.clear()
+        self._last_stamp_ns = None
+
+    # --- ids -----------------------------------------------------------------------------------
+
+    def _new_id(self) -> int:
+        while self._next_id in self.tracks or self._next_id in self._external.values():
+            self._next_id += 1
+        self._next_id += 1
+        return self._next_id - 1
+
+    def _external_id(self, key: str) -> int:
+        """The int track id of an input track id string: its number when it is one (and not
+        taken by another string), else a fresh id; stable for the tracker's lifetime."""
+        key = str(key)
+        if key not in self._external:
+            try:
+                number = int(key)
+            except ValueError:
+                number = None
+            if number is None or number < 0 or number in self._external.values():
+                number = self._new_id()
+            self._external[key] = number
+        return self._external[key]
+
+    # --- association ---------------------------------------------------------------------------
+
+    def _torso_height(self, keypoints: np.ndarray, layout: str) -> float:
+        from ..keypoints import LAYOUTS
+        names = LAYOUTS[layout]
+        idx = [names.index(n) for n in TORSO_POINTS]
+        pts = keypoints[idx]
+        ok = (pts[:, 2] > 0) & np.isfinite(pts).all(1)
+        if ok[:2].any() and ok[2:].any():
+            sh = pts[:2][ok[:2], :2].mean(0)
+            hip = pts[2:][ok[2:], :2].mean(0)
+            h = float(np.linalg.norm(sh - hip))
+            if np.isfinite(h) and h > 1.0:
+                return h
+        good = keypoints[(keypoints[:, 2] > 0) & np.isfinite(keypoints).all(1), :2]
+        if len(good) >= 2:
+            return max(float(np.linalg.norm(good.max(0) - good.min(0))) / 3.0, 1.0)
+        return 1.0
+
+    def _match_by_keypoints(self, keypoints: np.ndarray, layout: str) -> list[int | None]:
+        """Hungarian matching of detections to tracks on relative 2D distance."""
+        people = keypoints.shape[0]
+        tracks = list(self.tracks.values())
+        out: list[int | None] = [None] * people
+        if not tracks or people == 0:
+            return out
+        cost = np.full((people, len(tracks)), np.inf)
+        for p in range(people):
+            a = keypoints[p]
+            va = (a[:, 2] > 0) & np.isfinite(a).all(1)
+            for t, track in enumerate(tracks):
+                b = track.keypoints
+                both = va & (b[:, 2] > 0) & np.isfinite(b).all(1)
+                if both.sum() < 3:
+                    continue
+                d = np.linalg.norm(a[both, :2] - b[both, :2], axis=1).mean()
+                cost[p, t] = d / self._torso_height(b, layout)
+        finite = np.where(np.isfinite(cost), cost, 1e9)
+        from scipy.optimize import linear_sum_assignment
+        rows, cols = linear_sum_assignment(finite)
+        for p, t in zip(rows, cols):
+            if cost[p, t] < self.config.association_max_rel_dist:
+                out[p] = tracks[t].track_id
+        return out
+
+    # --- the step ------------------------------------------------------------------------------
+
+    def step(self, stamp_ns: int, keypoints, layout: str, camera: Camera,
+             track_ids: list[str] | None = None, with_vertices: bool = False) -> list[FitResult]:
+        cfg = self.config
+        stamp_ns = int(stamp_ns)
+        kp = np.asarray(keypoints, dtype=np.float64)
+        if kp.size == 0:
+            kp = kp.reshape(0, 0, 3)
+        # time jumps and layout changes reset everything
+        last = self._last_stamp_ns
+        if last is not None and (stamp_ns < last or stamp_ns - last > cfg.max_stamp_jump_s * 1e9):
+            self.reset()
+            self.resets += 1
+        if self._layout is not None and layout != self._layout and self.tracks:
+            self.reset()
+            self.resets += 1
+        self._layout = layout
+        self._last_stamp_ns = stamp_ns
+        # expire stale tracks
+        for tid in [t for t, tr in self.tracks.items()
+                    if stamp_ns - tr.stamp_ns > cfg.max_age_s * 1e9]:
+            del self.tracks[tid]
+        people = kp.shape[0]
+        if track_ids is not None and len(track_ids) == people:
+            ids: list[int | None] = [self._external_id(t) for t in track_ids]
+            matched = [i if i in self.tracks else None for i in ids]
+        else:
+            matched = self._match_by_keypoints(kp, layout) if people else []
+            ids = list(matched)
+        init = [self.tracks[m].result if (m is not None and cfg.warm_start) else None
+                for m in matched]
+        results = self.fitter.fit(kp, layout, camera, init=init, with_vertices=with_vertices) \
+            if people else []
+        for p, result in enumerate(results):
+            if not result.fitted:
+                continue
+            tid = ids[p] if ids[p] is not None else self._new_id()
+            result.track_id = tid
+            self.tracks[tid] = _Track(tid, result, kp[p].copy(), stamp_ns)
+        if len(self.tracks) > cfg.max_tracks:
+            oldest = sorted(self.tracks.values(), key=lambda t: t.stamp_ns)
+            for track in oldest[:len(self.tracks) - cfg.max_tracks]:
+                del self.tracks[track.track_id]
+        return results

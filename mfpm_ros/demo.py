@@ -1,0 +1,217 @@
+"""`make demo`: the main job, end to end over DDS.
+
+Starts mfpm_node (the shipped open body model) on a private ROS domain, plays bags/demo.mcap into
+it with mfpm_play, records the node's outputs to out/demo.mcap with mfpm_record, stops
+everything, then prints a summary (frames in and out, output rate, latency, PA-MPJPE against the
+bag's ground truth) and draws out/demo.png: a sheet of frames with the 2D keypoints over the
+projected fitted mesh, and a 3D view of the fitted and true joints.
+
+    python -m mfpm_ros.demo [--bag bags/demo.mcap] [--out out]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mfpm_ros.bag_eval import evaluate, read_joint_frames
+from mfpm_ros.bag_io import BagError, open_bag
+from mfpm_ros.live_run import (NODE_OUTPUTS, LiveRun, LiveRunError, find_bag, node_command,
+                               play_command, published_counts, record_command)
+
+START_TIMEOUT_S = 180.0
+SHEET_FRAMES = 4
+
+
+def run_live(bag: Path, out_dir: Path) -> tuple[Path, dict, float]:
+    """play -> node -> record; returns (recorded bag, published counts, node start seconds)."""
+    source = open_bag(bag)
+    frames = source.count("/keypoints")
+    camera = next(source.messages(["/camera_info"])).msg
+    recorded = out_dir / "demo.mcap"
+    started = time.monotonic()
+    with LiveRun(out_dir / "logs") as run:
+        # drop_policy none: every frame is fitted, so the outputs pair with the ground truth by
+        # order. The focal length matches the bag's CameraInfo for a frame fitted before the
+        # first CameraInfo is in.
+        node = run.start("node", node_command({"drop_policy": "none",
+                                               "focal_length_px": float(camera.k[0])}))
+        stop_after = [f"--stop-after={topic}={frames}" for topic in NODE_OUTPUTS[:3]]
+        recorder = run.start("record", record_command(recorded, "--topics", *NODE_OUTPUTS,
+                                                      *stop_after))
+        for topic in NODE_OUTPUTS:
+            recorder.wait_for(f"recording {topic}", START_TIMEOUT_S)
+        ready_s = time.monotonic() - started
+        print(f"mfpm_demo: node ready after {ready_s:.1f} s; playing {bag.name} "
+              f"({frames} frames)", flush=True)
+        player = run.start("play", play_command(bag, "--topics", "/camera_info", "/keypoints",
+                                                "--wait-for-subscribers"))
+        duration_s = (source.end_ns - source.start_ns) * 1e-9
+        # The recorder stops by itself once every frame's joints, smpl and markers are in.
+        recorder.wait(max(600.0, 20 * duration_s))   # bounds a broken run only
+        player.wait(60.0)
+        published = published_counts(player.output())
+        node.check()
+    return recorded, published, ready_s
+
+
+def latency_ms(recorded: Path) -> np.ndarray:
+    """Recorder receive time minus header stamp of each /mfpm/joints (node receipt stamp)."""
+    return np.array([(m.log_time_ns - (m.msg.header.stamp.sec * 1_000_000_000
+                                       + m.msg.header.stamp.nanosec)) * 1e-6
+                     for m in open_bag(recorded).messages(["/mfpm/joints"])])
+
+
+def node_diagnostics(recorded: Path) -> dict[str, str]:
+    last = {}
+    for m in open_bag(recorded).messages(["/diagnostics"]):
+        last = {kv.key: kv.value for status in m.msg.status for kv in status.values}
+    return last
+
+
+def summary(bag: Path, recorded: Path, published: dict) -> tuple[str, object]:
+    outputs = read_joint_frames(recorded, "/mfpm/joints")
+    truth = read_joint_frames(bag, "/ground_truth/joints")
+    lat = latency_ms(recorded)
+    span_s = (outputs[-1].log_time_ns - outputs[0].log_time_ns) * 1e-9 if len(outputs) > 1 else 0.0
+    rate = (len(outputs) - 1) / span_s if span_s > 0 else 0.0
+    score = evaluate(outputs, truth, by="order" if len(outputs) == len(truth) else "stamp")
+    diagnostics = node_diagnostics(recorded)
+    lines = [
+        f"frames in:  {published.get('/keypoints', 0)} published to /keypoints "
+        f"(node received {diagnostics.get('frames_in', '?')}, dropped "
+        f"{diagnostics.get('dropped', '?')}, rejected {diagnostics.get('rejected', '?')})",
+        f"frames out: {len(outputs)} on /mfpm/joints at {rate:.1f} Hz",
+        f"latency:    node receipt -> joints delivered p50 {np.percentile(lat, 50):.1f} ms, "
+        f"p95 {np.percentile(lat, 95):.1f} ms; fit mean "
+        f"{float(diagnostics.get('fit_latency_mean_ms', 'nan')):.1f} ms",
+        f"accuracy:   {score.text()}",
+        f"recorded:   {recorded}",
+    ]
+    return "\n".join(lines), score
+
+
+# --------------------------------------------------------------------------- the picture
+
+def _keypoint_frames(bag: Path) -> list[np.ndarray]:
+    """The /keypoints of each frame as (P,25,3), via the node's own adapter."""
+    from msg_adapters.inputs import to_frame
+
+    return [to_frame("float32_multiarray", m.msg).keypoints for m in open_bag(bag).messages(["/keypoints"])]
+
+
+def _meshes(recorded: Path) -> dict[int, list[np.ndarray]]:
+    """Output frame index -> the TRIANGLE_LIST points (3F,3) of each person's mesh marker, for
+    the frames that carry one (the node sends the mesh at mesh_rate_hz)."""
+    from rclpy.serialization import deserialize_message
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    meshes = {}
+    for index, m in enumerate(open_bag(recorded).messages(["/mfpm/markers"], decode=None)):
+        if b"mesh" not in m.raw:       # cheap test before decoding tens of thousands of points
+            continue
+        msg = deserialize_message(m.raw, MarkerArray)
+        people = [np.array([[p.x, p.y, p.z] for p in marker.points])
+                  for marker in msg.markers if marker.ns == "mesh" and marker.type == Marker.TRIANGLE_LIST]
+        if people:
+            meshes[index] = people
+    return meshes
+
+
+def draw_sheet(bag: Path, recorded: Path, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
+
+    from msg_adapters.outputs import BODY25_BONES
+
+    camera = next(open_bag(bag).messages(["/camera_info"])).msg
+    fx, fy, cx, cy = camera.k[0], camera.k[4], camera.k[2], camera.k[5]
+    keypoints = _keypoint_frames(bag)
+    outputs = read_joint_frames(recorded, "/mfpm/joints")
+    truth = read_joint_frames(bag, "/ground_truth/joints")
+    meshes = _meshes(recorded)
+    # Frames spread evenly over the run, each one that carries a mesh.
+    candidates = sorted(meshes)
+    if not candidates:
+        candidates = list(range(len(outputs)))
+    picks = [candidates[int(round(i))] for i in np.linspace(0, len(candidates) - 1, SHEET_FRAMES)]
+    colours = plt.get_cmap("tab10")
+    fig = plt.figure(figsize=(4.2 * len(picks), 6.8), dpi=100)
+    for column, index in enumerate(picks):
+        ax = fig.add_subplot(2, len(picks), column + 1)
+        ax.set_xlim(0, camera.width)
+        ax.set_ylim(camera.height, 0)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        for person, triangles in enumerate(meshes.get(index, [])):
+            z = np.maximum(triangles[:, 2], 1e-3)
+            uv = np.stack([fx * triangles[:, 0] / z + cx, fy * triangles[:, 1] / z + cy], 1)
+            ax.add_collection(PolyCollection(uv.reshape(-1, 3, 2), facecolor=colours(person),
+                                             edgecolor="none", alpha=0.25))
+        if index < len(keypoints):
+            for person, points in enumerate(keypoints[index]):
+                seen = points[:, 2] > 0
+                for a, b in BODY25_BONES:
+                    if seen[a] and seen[b]:
+                        ax.plot(points[[a, b], 0], points[[a, b], 1], "-", color="k", lw=1)
+                ax.scatter(points[seen, 0], points[seen, 1], s=6, color="k", zorder=3)
+        t = (outputs[index].log_time_ns - outputs[0].log_time_ns) * 1e-9 if outputs else 0.0
+        ax.set_title(f"frame {index} (+{t:.1f} s): keypoints over fitted mesh", fontsize=8)
+
+        ax3 = fig.add_subplot(2, len(picks), len(picks) + column + 1, projection="3d")
+        pairs = [(outputs[index].joints, "-")] + ([(truth[index].joints, ":")]
+                                                   if index < len(truth) else [])
+        for joints, style in pairs:
+            for person, body in enumerate(joints):
+                # Camera frame (x right, y down, z forward) shown with up = -y.
+                for a, b in BODY25_BONES:
+                    ax3.plot(body[[a, b], 0], body[[a, b], 2], -body[[a, b], 1], style,
+                             color=colours(person), lw=1.2)
+        ax3.set_xlabel("x (m)", fontsize=7)
+        ax3.set_ylabel("z (m)", fontsize=7)
+        ax3.set_zlabel("up (m)", fontsize=7)
+        ax3.tick_params(labelsize=6)
+        ax3.view_init(elev=15, azim=-60)
+        ax3.set_title("3D: fitted (solid) vs truth (dotted)", fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mfpm_demo", description="Play bags/demo.mcap into mfpm_node "
+                                "over DDS, record its outputs, summarise and draw them.")
+    p.add_argument("--bag", default=None, help="input bag (default: the committed demo.mcap)")
+    p.add_argument("--out", default="out", help="output directory (default: out)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    bag = Path(args.bag) if args.bag else find_bag("demo.mcap")
+    out_dir = Path(args.out)
+    started = time.monotonic()
+    try:
+        recorded, published, _ = run_live(bag, out_dir)
+        text, _score = summary(bag, recorded, published)
+        sheet = out_dir / "demo.png"
+        draw_sheet(bag, recorded, sheet)
+    except (BagError, LiveRunError) as error:
+        print(f"mfpm_demo: error: {error}", file=sys.stderr)
+        return 1
+    print("mfpm_demo summary\n" + "\n".join(f"  {line}" for line in text.splitlines()))
+    print(f"  picture:    {sheet}")
+    print(f"  total time: {time.monotonic() - started:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

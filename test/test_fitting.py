@@ -1,0 +1,203 @@
+"""The MFPM optimiser (issue 4) on the real default model, ground truth from smplx's forward."""
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from fit_helpers import (BODY_JOINTS, CAMERA, FRONT_BETAS, FRONT_POSE, WALK_POSE,
+                         angle_diff_deg, assert_all_finite, detections, facing_yaw_deg,
+                         head_yaw_deg, keypoints_3d, person_params)
+from mfpm_ros.body_model import ModelFileError, load_body_model
+from mfpm_ros.fitting import Camera, FitConfig, Fitter, Tracker, TrackerConfig
+from mfpm_ros.keypoints import LAYOUTS
+from mfpm_ros.metrics import facing_error_deg, pa_mpjpe
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_body_model()
+
+
+@pytest.fixture(scope="module")
+def fitter(model):
+    return Fitter(model, FitConfig())
+
+
+def test_front_view_noise_free_pa_mpjpe_below_15mm(fitter):
+    truth = person_params(FRONT_POSE, betas=FRONT_BETAS, distance=3.0)
+    result = fitter.fit(detections(truth)[None], "body25", CAMERA)[0]
+    assert result.fitted, result.reason
+    assert_all_finite(result)
+    error = pa_mpjpe(result.joints3d, keypoints_3d(truth), joints=BODY_JOINTS)
+    assert error < 15.0, f"PA-MPJPE {error:.1f} mm"
+    # the outputs are in the camera optical frame: the body stands upright in front of it
+    assert result.joints3d[:, 2].min() > 2.0
+    assert result.joints3d[1, 1] < result.joints3d[8, 1] < result.joints3d[11, 1]  # y down
+    assert set(result.timing_ms) >= {"torso", "orientation", "body", "head", "total"}
+    assert result.iterations["torso"] > 0 and result.iterations["body"] > 0
+
+
+def test_side_on_flip_is_fixed_by_the_orientation_stage(model):
+    # Seen from the side, facing image-left (yaw -90): the torso alone cannot tell which way
+    # the body faces; the plain fit takes the positive turn (torso_init: facing image-right),
+    # so without the orientation stage it is backwards by construction.
+    truth = person_params(WALK_POSE, yaw_deg=-90.0, distance=3.0)
+    kp = detections(truth)[None]
+    true_joints = keypoints_3d(truth)
+    with_stage = Fitter(model, FitConfig()).fit(kp, "body25", CAMERA)[0]
+    without = Fitter(model, FitConfig(use_orientation_term=False)).fit(kp, "body25", CAMERA)[0]
+    assert with_stage.fitted and without.fitted
+    assert with_stage.iterations["orientation_candidates"] == 2
+    assert without.iterations["orientation_candidates"] == 1
+    assert facing_error_deg(with_stage.joints3d, true_joints) < 45.0
+    assert facing_error_deg(without.joints3d, true_joints) > 90.0
+    # E_o decided it: the rejected orientation's E_o is the higher one
+    assert with_stage.energy["orientation"] < with_stage.energy["orientation_other"]
+
+
+def test_head_turn_needs_the_head_stage(model):
+    pose = dict(FRONT_POSE, neck=(0, 15, 0), head=(0, 30, 0))        # head turned ~45 deg
+    truth = person_params(pose)
+    kp = detections(truth)[None]
+    true_yaw = head_yaw_deg(keypoints_3d(truth))
+    assert 40.0 < true_yaw < 50.0
+    with_head = Fitter(model, FitConfig()).fit(kp, "body25", CAMERA)[0]
+    without = Fitter(model, FitConfig(use_head_term=False)).fit(kp, "body25", CAMERA)[0]
+    assert angle_diff_deg(head_yaw_deg(with_head.joints3d), true_yaw) < 15.0
+    assert angle_diff_deg(head_yaw_deg(without.joints3d), true_yaw) > 15.0
+    assert "head" in with_head.iterations and "head" not in without.iterations
+
+
+def test_bad_detections_never_raise_and_flags_say_why(fitter):
+    names = LAYOUTS["body25"]
+    good = detections(person_params(FRONT_POSE))
+    missing = good.copy()
+    missing[[names.index(n) for n in ("left_wrist", "right_knee", "nose", "left_ear")]] = 0.0
+    nans = good.copy()
+    nans[[names.index("right_elbow"), names.index("left_ankle")], :2] = np.nan
+    nans[names.index("left_knee"), 2] = np.nan
+    one_arm = np.zeros_like(good)
+    for n in ("left_shoulder", "left_elbow", "left_wrist"):
+        one_arm[names.index(n)] = good[names.index(n)]
+    outside = good.copy()
+    outside[:, 0] += 5000.0                       # every point outside the image
+    results = fitter.fit(np.stack([missing, nans, one_arm, outside]), "body25", CAMERA)
+    assert [r.fitted for r in results] == [True, True, False, False]
+    assert "torso" in results[2].reason and "1 of 4" in results[2].reason
+    assert "torso" in results[3].reason and "0 of 4" in results[3].reason
+    for r in results:
+        assert_all_finite(r)
+    assert fitter.fit(np.zeros((0, 25, 3)), "body25", CAMERA) == []
+
+
+def test_ten_people_in_one_batch(fitter):
+    people = [person_params(FRONT_POSE, x=-1.8 + 0.4 * i, distance=4.5 + 0.3 * (i % 3),
+                            yaw_deg=20.0 * (i % 4) - 30.0) for i in range(10)]
+    kp = np.stack([detections(p) for p in people])
+    results = fitter.fit(kp, "body25", CAMERA)
+    assert len(results) == 10 and all(r.fitted for r in results)
+    for r, p in zip(results, people):
+        assert_all_finite(r)
+        assert pa_mpjpe(r.joints3d, keypoints_3d(p), joints=BODY_JOINTS) < 40.0
+        assert abs(r.transl[0] - p[82]) < 0.3             # each fit is its own person
+
+
+def _write_gmm(path, k=8, seed=0, dims=69):
+    """A small mixture in SMPLify's gmm_08.pkl layout (a pickled dict of numpy arrays)."""
+    rng = np.random.default_rng(seed)
+    means = rng.normal(0.0, 0.15, (k, 69))
+    covars = np.stack([np.diag(rng.uniform(0.01, 0.05, 69)) for _ in range(k)])[:, :dims, :dims]
+    weights = np.full(k, 1.0 / k)
+    with open(path, "wb") as fh:
+        pickle.dump({"means": means, "covars": covars, "weights": weights}, fh, protocol=2)
+    return path
+
+
+def test_user_gmm_prior_loads_and_changes_the_fit(model, fitter, tmp_path):
+    truth = person_params(WALK_POSE, yaw_deg=20.0)
+    kp = detections(truth, noise_px=3.0)[None]
+    with_gmm = Fitter(model, FitConfig(), gmm_path=str(_write_gmm(tmp_path / "gmm_08.pkl")))
+    assert with_gmm.gmm is not None and with_gmm.gmm.means.shape == (8, 69)
+    a = fitter.fit(kp, "body25", CAMERA)[0]
+    b = with_gmm.fit(kp, "body25", CAMERA)[0]
+    assert a.fitted and b.fitted
+    assert_all_finite(b)
+    assert np.abs(a.body_pose - b.body_pose).max() > 1e-3
+    assert b.energy["pose_prior"] != pytest.approx(a.energy["pose_prior"])
+    bad = _write_gmm(tmp_path / "bad.pkl", dims=60)
+    with pytest.raises(ModelFileError, match="bad.pkl"):
+        Fitter(model, FitConfig(), gmm_path=str(bad))
+
+
+def test_tracker_warm_start_is_cheaper_and_stays_accurate(fitter):
+    tracker = Tracker(fitter, TrackerConfig())
+    frames = []
+    for i in range(6):                     # a slow step sideways while turning a little
+        pose = dict(WALK_POSE, left_hip=(-35 + 3 * i, 0, 3), right_knee=(25 + 2 * i, 0, 0))
+        frames.append(person_params(pose, yaw_deg=20.0 + 2 * i, x=0.02 * i, distance=3.5))
+    results = []
+    for i, truth in enumerate(frames):
+        kp = detections(truth, noise_px=1.0, seed=i)[None]
+        results.append(tracker.step(1_000_000_000 + i * 33_333_333, kp, "body25", CAMERA)[0])
+    cold, warm = results[0], results[1:]
+    assert "torso" in cold.iterations and cold.track_id is not None
+    cold_total = sum(v for k, v in cold.iterations.items() if k != "orientation_candidates")
+    for r, truth in zip(warm, frames[1:]):
+        assert r.fitted and r.track_id == cold.track_id
+        assert "torso" not in r.iterations                # no cold fallback
+        assert r.iterations["warm"] <= FitConfig().warm_iterations < cold_total
+        assert pa_mpjpe(r.joints3d, keypoints_3d(truth), joints=BODY_JOINTS) < 40.0
+    # a stamp going backwards resets the tracks: the next frame is fitted cold
+    again = tracker.step(500_000_000, detections(frames[-1])[None], "body25", CAMERA)[0]
+    assert "torso" in again.iterations and tracker.resets == 1
+    # an unseen track expires after max_age_s
+    later = 500_000_000 + int(2e9 * TrackerConfig().max_age_s)
+    tracker.step(later - 1, np.zeros((0, 25, 3)), "body25", CAMERA)
+    assert not tracker.tracks
+
+
+def test_tracker_uses_given_track_ids(fitter):
+    tracker = Tracker(fitter)
+    a = person_params(FRONT_POSE, x=-1.0, distance=4.0)
+    b = person_params(FRONT_POSE, x=1.0, distance=4.0)
+    kp = np.stack([detections(a), detections(b)])
+    first = tracker.step(0, kp, "body25", CAMERA, ["7", "bob"])
+    second = tracker.step(33_000_000, kp[::-1], "body25", CAMERA, ["bob", "7"])
+    assert first[0].track_id == 7 and second[1].track_id == 7
+    assert first[1].track_id == second[0].track_id != 7
+    assert all("warm" in r.iterations for r in second)
+
+
+def test_fit_is_deterministic(fitter):
+    kp = detections(person_params(WALK_POSE, yaw_deg=-60.0), noise_px=2.0)[None]
+    a = fitter.fit(kp, "body25", CAMERA)[0]
+    b = fitter.fit(kp, "body25", CAMERA)[0]
+    np.testing.assert_array_equal(a.joints3d, b.joints3d)
+    np.testing.assert_array_equal(a.params(), b.params())
+    assert a.energy == b.energy
+
+
+def test_coco_layouts_and_vertices(fitter, model):
+    truth = person_params(FRONT_POSE, yaw_deg=10.0)
+    for layout in ("coco17", "coco18"):
+        kp = detections(truth, layout=layout)[None]
+        r = fitter.fit(kp, layout, CAMERA, with_vertices=True)[0]
+        assert r.fitted, r.reason
+        assert pa_mpjpe(r.joints3d, keypoints_3d(truth), joints=BODY_JOINTS[:14]) < 40.0
+        assert r.vertices.shape == (model.surface_vertex_count, 3)
+        assert np.isfinite(r.vertices).all()
+        # the mesh and the joints agree: the mesh surrounds the fitted pelvis
+        assert np.linalg.norm(r.vertices.mean(0) - r.joints3d[8]) < 0.3
+
+
+def test_camera_convention_and_projection():
+    cam = Camera.from_image(640, 480, 500.0)
+    assert (cam.cx, cam.cy) == (320.0, 240.0)
+    points = torch.tensor([[[0.0, 0.0, 2.0], [1.0, -0.5, 2.0]]], dtype=torch.float64)
+    uv = cam.project(points)
+    np.testing.assert_allclose(uv[0].numpy(), [[320.0, 240.0], [570.0, 115.0]])
+    np.testing.assert_allclose(cam.project_np(points.numpy()), uv.numpy())
+    assert Camera.from_image(300, 400).fx == pytest.approx(500.0)   # image diagonal

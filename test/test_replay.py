@@ -1,0 +1,145 @@
+"""mfpm_replay: the node's pipeline over a bag, offline.
+
+On a shortened demo bag (made by mfpm_make_bag from the same generator): one output per input
+frame, at the input's log time and with its stamp, accurate against the bag's ground truth, and
+readable by rosbags. Each committed third-party bag replays with its --input-type.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from mfpm_ros.bag_eval import evaluate, read_joint_frames
+from mfpm_ros.bag_io import open_bag
+from mfpm_ros.make_bag import make_bag
+
+REPO = Path(__file__).resolve().parents[1]
+BAGS = REPO / "bags"
+TIMEOUT_S = 600
+
+# PA-MPJPE bounds (mean over matched people, mm, 14 joints). The benchmark's same-model figures
+# for `mfpm_tracking` (the node's mode: warm-started through a sequence) on these motions are
+# well below them (see README, Benchmark); the bounds leave room for a regression-free change
+# of the optimiser, not for a broken fit (a flip or a wrong scale costs 100+ mm).
+PA_MPJPE_BOUND_MM = {"body25": 60.0, "coco18": 75.0, "coco17": 75.0}
+# Share of ground-truth people fitted: the misses are people entering at the image border with
+# too few torso points.
+MIN_MATCHED = 0.85
+
+
+def run_replay(bag: Path, out: Path, *args: str) -> subprocess.CompletedProcess:
+    done = subprocess.run([sys.executable, "-m", "mfpm_ros.replay", str(bag), "-o", str(out), *args],
+                          capture_output=True, text=True, cwd=REPO, timeout=TIMEOUT_S)
+    assert done.returncode == 0, done.stderr
+    return done
+
+
+@pytest.fixture(scope="module")
+def demo_replay(tmp_path_factory):
+    """7 s of the demo (the second person walks in at the end), replayed."""
+    where = tmp_path_factory.mktemp("replay")
+    bag, out = where / "demo7s.mcap", where / "fit.mcap"
+    make_bag(str(bag), sequence="demo", seconds=7.0)
+    done = run_replay(bag, out)
+    return bag, out, done.stdout
+
+
+def test_one_output_per_frame_with_the_input_times(demo_replay):
+    bag, out, _ = demo_replay
+    inputs = [m.log_time_ns for m in open_bag(bag).messages(["/keypoints"], decode=None)]
+    result = open_bag(out)
+    for topic in ("/mfpm/joints", "/mfpm/smpl", "/mfpm/markers"):
+        assert [m.log_time_ns for m in result.messages([topic], decode=None)] == inputs, topic
+    joints = read_joint_frames(out, "/mfpm/joints")
+    # Float32MultiArray has no header: the replay stamps a frame with its log time, as the
+    # node stamps it on receipt.
+    assert [f.stamp_ns for f in joints] == inputs
+    assert {m.msg.header.frame_id for m in result.messages(["/mfpm/joints"])} == {"camera"}
+    # /diagnostics once a second of log time, plus the totals at the end.
+    diagnostics = list(result.messages(["/diagnostics"]))
+    assert len(diagnostics) >= 7
+    last = {kv.key: kv.value for s in diagnostics[-1].msg.status for kv in s.values}
+    assert int(last["frames_in"]) == len(inputs)
+
+
+def test_accuracy_against_the_ground_truth(demo_replay):
+    bag, out, _ = demo_replay
+    score = evaluate(read_joint_frames(out, "/mfpm/joints"),
+                     read_joint_frames(bag, "/ground_truth/joints"), by="stamp")
+    assert score.frames == open_bag(bag).count("/keypoints")
+    assert score.matched_fraction >= MIN_MATCHED, score.text()
+    assert score.mean_pa_mpjpe_mm <= PA_MPJPE_BOUND_MM["body25"], score.text()
+    # Both people were fitted at some point (the second enters near the end).
+    people = Counter(len(f.joints) for f in read_joint_frames(out, "/mfpm/joints"))
+    assert people[2] > 0
+
+
+def test_output_reads_with_rosbags(demo_replay):
+    from rosbags.highlevel import AnyReader
+
+    _, out, _ = demo_replay
+    counts = Counter()
+    with AnyReader([out]) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        for connection, _, raw in reader.messages():
+            reader.deserialize(raw, connection.msgtype)
+            counts[connection.topic] += 1
+    assert types == {"/mfpm/joints": "geometry_msgs/msg/PoseArray",
+                     "/mfpm/smpl": "std_msgs/msg/Float32MultiArray",
+                     "/mfpm/markers": "visualization_msgs/msg/MarkerArray",
+                     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}
+    assert counts == Counter({t: i.message_count for t, i in open_bag(out).topics.items()})
+
+
+def test_summary_line(demo_replay):
+    bag, _, stdout = demo_replay
+    frames = open_bag(bag).count("/keypoints")
+    line = stdout.strip().splitlines()[-1]
+    assert line.startswith(f"mfpm_replay: {frames} frames")
+    for word in ("people", "fits", "failures", "latency mean"):
+        assert word in line
+
+
+def test_copy_input_and_no_mesh(tmp_path):
+    bag, out = tmp_path / "short.mcap", tmp_path / "out.mcap"
+    make_bag(str(bag), sequence="Walking", seconds=1.0)
+    run_replay(bag, out, "--copy-input", "--no-mesh")
+    source, result = open_bag(bag), open_bag(out)
+    for topic in source.topics:
+        assert ([m.raw for m in result.messages([topic], decode=None)]
+                == [m.raw for m in source.messages([topic], decode=None)]), topic
+    namespaces = {marker.ns for m in result.messages(["/mfpm/markers"]) for marker in m.msg.markers}
+    assert "mesh" not in namespaces and "joints" in namespaces
+
+
+def _header_stamp(input_type: str, msg) -> int:
+    header = msg.image_header if input_type == "openpose_ros" else msg.header
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+@pytest.mark.parametrize("name, input_type, layout", [
+    ("yolo.mcap", "yolo", "coco17"),
+    ("hri_skeleton2d.mcap", "hri_skeleton2d", "coco18"),
+    ("openpose_ros.mcap", "openpose_ros", "body25"),
+    ("openpose_ros2.mcap", "openpose_ros2", "body25"),
+])
+def test_third_party_bags_replay(tmp_path, name, input_type, layout):
+    bag, out = BAGS / name, tmp_path / "fit.mcap"
+    run_replay(bag, out, "--input-type", input_type, "--no-mesh")
+    stamps = [_header_stamp(input_type, m.msg) for m in open_bag(bag).messages(["/keypoints"])]
+    joints = read_joint_frames(out, "/mfpm/joints")
+    assert [f.stamp_ns for f in joints] == stamps
+    score = evaluate(joints, read_joint_frames(bag, "/ground_truth/joints"), by="stamp")
+    assert score.matched_fraction >= MIN_MATCHED, score.text()
+    assert score.mean_pa_mpjpe_mm <= PA_MPJPE_BOUND_MM[layout], score.text()
+
+
+def test_input_type_comes_from_the_topic_type(tmp_path):
+    bag, out = tmp_path / "yolo.mcap", tmp_path / "fit.mcap"
+    make_bag(str(bag), sequence="Walking", seconds=0.5, input_type="yolo")
+    run_replay(bag, out, "--no-mesh")
+    assert open_bag(out).count("/mfpm/joints") == open_bag(bag).count("/keypoints")
