@@ -90,17 +90,37 @@ class Evaluation:
                 f"({self.frames} frames)")
 
 
-def pair_frames(outputs: list[JointFrame], truths: list[JointFrame], by: str):
-    """[(output, truth)] by 'stamp' (equal header stamps) or 'order' (i-th with i-th)."""
+def pair_indices(outputs: list[JointFrame], truths: list[JointFrame], by: str) -> list[tuple[int, int]]:
+    """[(output index, truth index)] by 'stamp' (equal header stamps), 'order' (i-th with i-th)
+    or 'time' (equal time since the first frame, to within half a frame: for a live run that
+    lost outputs, where a player sent the frames at their recorded timing and the node stamped
+    them on receipt; assumes the first frame was not lost)."""
     if by == "order":
         if len(outputs) != len(truths):
             raise ValueError(f"{len(outputs)} output frames but {len(truths)} ground-truth frames: "
                              f"cannot pair them by order")
-        return list(zip(outputs, truths))
-    if by != "stamp":
-        raise ValueError(f"pair frames by 'stamp' or 'order', not {by!r}")
-    truth_by_stamp = {t.stamp_ns: t for t in truths}
-    return [(o, truth_by_stamp[o.stamp_ns]) for o in outputs if o.stamp_ns in truth_by_stamp]
+        return [(i, i) for i in range(len(outputs))]
+    if by == "stamp":
+        index = {t.stamp_ns: k for k, t in enumerate(truths)}
+        return [(i, index[o.stamp_ns]) for i, o in enumerate(outputs) if o.stamp_ns in index]
+    if by != "time":
+        raise ValueError(f"pair frames by 'stamp', 'order' or 'time', not {by!r}")
+    if not outputs or not truths:
+        return []
+    truth_t = np.array([t.stamp_ns - truths[0].stamp_ns for t in truths], dtype=np.float64)
+    half = 0.5 * float(np.median(np.diff(truth_t))) if len(truths) > 1 else np.inf
+    pairs = []
+    for i, out in enumerate(outputs):
+        since = out.stamp_ns - outputs[0].stamp_ns
+        k = int(np.argmin(np.abs(truth_t - since)))
+        if abs(truth_t[k] - since) <= half:
+            pairs.append((i, k))
+    return pairs
+
+
+def pair_frames(outputs: list[JointFrame], truths: list[JointFrame], by: str):
+    """[(output, truth)] paired as `pair_indices` says."""
+    return [(outputs[i], truths[k]) for i, k in pair_indices(outputs, truths, by)]
 
 
 def evaluate(outputs: list[JointFrame], truths: list[JointFrame], *, by: str = "stamp") -> Evaluation:

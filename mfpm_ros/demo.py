@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mfpm_ros.bag_eval import evaluate, read_joint_frames
+from mfpm_ros import metrics
+from mfpm_ros.bag_eval import evaluate, match_people, pair_indices, read_joint_frames
 from mfpm_ros.bag_io import BagError, open_bag
 from mfpm_ros.live_run import (NODE_OUTPUTS, LiveRun, LiveRunError, find_bag, node_command,
                                play_command, published_counts, record_command)
@@ -39,9 +40,11 @@ def run_live(bag: Path, out_dir: Path) -> tuple[Path, dict, float]:
         # first CameraInfo is in.
         node = run.start("node", node_command({"drop_policy": "none",
                                                "focal_length_px": float(camera.k[0])}))
+        # The recorder stops once every frame's joints, smpl and markers are in, or 10 s after
+        # the last one if DDS lost some (the summary then shows fewer frames out than in).
         stop_after = [f"--stop-after={topic}={frames}" for topic in NODE_OUTPUTS[:3]]
         recorder = run.start("record", record_command(recorded, "--topics", *NODE_OUTPUTS,
-                                                      *stop_after))
+                                                      *stop_after, "--stop-when-idle", "10"))
         for topic in NODE_OUTPUTS:
             recorder.wait_for(f"recording {topic}", START_TIMEOUT_S)
         ready_s = time.monotonic() - started
@@ -50,7 +53,6 @@ def run_live(bag: Path, out_dir: Path) -> tuple[Path, dict, float]:
         player = run.start("play", play_command(bag, "--topics", "/camera_info", "/keypoints",
                                                 "--wait-for-subscribers"))
         duration_s = (source.end_ns - source.start_ns) * 1e-9
-        # The recorder stops by itself once every frame's joints, smpl and markers are in.
         recorder.wait(max(600.0, 20 * duration_s))   # bounds a broken run only
         player.wait(60.0)
         published = published_counts(player.output())
@@ -72,17 +74,23 @@ def node_diagnostics(recorded: Path) -> dict[str, str]:
     return last
 
 
+def pairing(outputs, truth) -> str:
+    """Every frame answered: pair outputs with the truth by order; some lost in transport: by
+    time since the start (the node stamps the headerless input on receipt)."""
+    return "order" if len(outputs) == len(truth) else "time"
+
+
 def summary(bag: Path, recorded: Path, published: dict) -> tuple[str, object]:
     outputs = read_joint_frames(recorded, "/mfpm/joints")
     truth = read_joint_frames(bag, "/ground_truth/joints")
     lat = latency_ms(recorded)
     span_s = (outputs[-1].log_time_ns - outputs[0].log_time_ns) * 1e-9 if len(outputs) > 1 else 0.0
     rate = (len(outputs) - 1) / span_s if span_s > 0 else 0.0
-    score = evaluate(outputs, truth, by="order" if len(outputs) == len(truth) else "stamp")
+    score = evaluate(outputs, truth, by=pairing(outputs, truth))
     diagnostics = node_diagnostics(recorded)
     lines = [
         f"frames in:  {published.get('/keypoints', 0)} published to /keypoints "
-        f"(node received {diagnostics.get('frames_in', '?')}, dropped "
+        f"(the node fitted {diagnostics.get('frames_fitted', '?')}, dropped "
         f"{diagnostics.get('dropped', '?')}, rejected {diagnostics.get('rejected', '?')})",
         f"frames out: {len(outputs)} on /mfpm/joints at {rate:.1f} Hz",
         f"latency:    node receipt -> joints delivered p50 {np.percentile(lat, 50):.1f} ms, "
@@ -136,6 +144,7 @@ def draw_sheet(bag: Path, recorded: Path, path: Path) -> None:
     outputs = read_joint_frames(recorded, "/mfpm/joints")
     truth = read_joint_frames(bag, "/ground_truth/joints")
     meshes = _meshes(recorded)
+    source_index = dict(pair_indices(outputs, truth, pairing(outputs, truth)))
     # Frames spread evenly over the run, each one that carries a mesh.
     candidates = sorted(meshes)
     if not candidates:
@@ -155,31 +164,50 @@ def draw_sheet(bag: Path, recorded: Path, path: Path) -> None:
             uv = np.stack([fx * triangles[:, 0] / z + cx, fy * triangles[:, 1] / z + cy], 1)
             ax.add_collection(PolyCollection(uv.reshape(-1, 3, 2), facecolor=colours(person),
                                              edgecolor="none", alpha=0.25))
-        if index < len(keypoints):
-            for person, points in enumerate(keypoints[index]):
+        source = source_index.get(index)
+        if source is not None:
+            for person, points in enumerate(keypoints[source]):
                 seen = points[:, 2] > 0
                 for a, b in BODY25_BONES:
                     if seen[a] and seen[b]:
                         ax.plot(points[[a, b], 0], points[[a, b], 1], "-", color="k", lw=1)
                 ax.scatter(points[seen, 0], points[seen, 1], s=6, color="k", zorder=3)
-        t = (outputs[index].log_time_ns - outputs[0].log_time_ns) * 1e-9 if outputs else 0.0
-        ax.set_title(f"frame {index} (+{t:.1f} s): keypoints over fitted mesh", fontsize=8)
+        # Time in the bag (the recorded receive times include the node's queue).
+        t = (truth[source].stamp_ns - truth[0].stamp_ns) * 1e-9 if source is not None else 0.0
+        ax.set_title(f"frame {index} (t = {t:.1f} s): keypoints over fitted mesh", fontsize=8)
 
         ax3 = fig.add_subplot(2, len(picks), len(picks) + column + 1, projection="3d")
-        pairs = [(outputs[index].joints, "-")] + ([(truth[index].joints, ":")]
-                                                   if index < len(truth) else [])
-        for joints, style in pairs:
-            for person, body in enumerate(joints):
-                # Camera frame (x right, y down, z forward) shown with up = -y.
+        fitted = outputs[index].joints
+        true = truth[source].joints if source is not None else np.zeros((0, 25, 3))
+        matched = dict(match_people(fitted, true))
+        drawn = []
+        for person, body in enumerate(fitted):
+            bodies = [(body, "-")]
+            if person in matched:
+                # The truth moved onto the fit's pelvis: a monocular fit's depth error would
+                # otherwise pull the two apart and hide the pose difference.
+                other = true[matched[person]]
+                bodies.append((other - other[metrics.MID_HIP] + body[metrics.MID_HIP], ":"))
+            for joints, style in bodies:
+                drawn.append(joints)
+                # Camera optical frame (x right, y down, z forward), drawn with up = -y.
                 for a, b in BODY25_BONES:
-                    ax3.plot(body[[a, b], 0], body[[a, b], 2], -body[[a, b], 1], style,
+                    ax3.plot(joints[[a, b], 0], joints[[a, b], 2], -joints[[a, b], 1], style,
                              color=colours(person), lw=1.2)
+        if drawn:
+            points = np.concatenate(drawn)[:, [0, 2, 1]] * [1, 1, -1]
+            centre = (points.max(axis=0) + points.min(axis=0)) / 2
+            radius = (points.max(axis=0) - points.min(axis=0)).max() / 2 + 0.05
+            ax3.set_xlim(centre[0] - radius, centre[0] + radius)
+            ax3.set_ylim(centre[1] - radius, centre[1] + radius)
+            ax3.set_zlim(centre[2] - radius, centre[2] + radius)
+            ax3.set_box_aspect((1, 1, 1))
         ax3.set_xlabel("x (m)", fontsize=7)
         ax3.set_ylabel("z (m)", fontsize=7)
         ax3.set_zlabel("up (m)", fontsize=7)
         ax3.tick_params(labelsize=6)
         ax3.view_init(elev=15, azim=-60)
-        ax3.set_title("3D: fitted (solid) vs truth (dotted)", fontsize=8)
+        ax3.set_title("3D: fitted (solid), truth at the fit's pelvis (dotted)", fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

@@ -21,11 +21,13 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
 import rclpy
+import rclpy.logging
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
@@ -52,11 +54,14 @@ NODE_NAME = "mfpm"
 QOS_CHOICES = ("reliable", "best_effort")
 DROP_POLICIES = ("latest", "none")
 
-# Depth of the keypoint subscription's DDS history. The callback only enqueues, so the history
-# empties as fast as the executor runs; the depth only has to absorb a burst while the executor
-# is busy (a replay at full speed, a detector catching up). 1000 small messages are cheap.
+# Depth of a best-effort keypoint subscription's DDS history. The callback only enqueues, so
+# the history empties as fast as the executor runs; the depth only has to absorb a burst while
+# the executor is busy. (A reliable subscription keeps all, see MfpmNode.__init__.)
 INPUT_DEPTH = 1000
-OUTPUT_DEPTH = 10
+# Outputs: enough history that a burst (a replay at full speed) reaches a reliable subscriber
+# whole; markers carry a mesh (~1 MB) and only the newest matters to a viewer, so fewer.
+OUTPUT_DEPTH = 100
+MARKER_DEPTH = 10
 # With drop_policy none every frame waits for its fit; this bound only keeps a runaway producer
 # from exhausting memory (about 100 MB of keypoint messages), beyond it the oldest are dropped
 # and counted like any other drop.
@@ -264,6 +269,7 @@ class MfpmNode(Node):
         self._pending_camera_info = None
         self._diagnostics_due = False
         self._stopping = threading.Event()
+        self._next_warning = 0.0               # monotonic time of the next allowed warning
 
         settings = self._settings()
         self.pipeline = Pipeline(settings)     # loads the model: ModelFileError propagates
@@ -275,15 +281,21 @@ class MfpmNode(Node):
         self._queue = FrameQueue(self.get_parameter("drop_policy").value)
         self.add_post_set_parameters_callback(self._parameters_changed)
 
-        self._markers_pub = self.create_publisher(MarkerArray, "~/markers", OUTPUT_DEPTH)
+        self._markers_pub = self.create_publisher(MarkerArray, "~/markers", MARKER_DEPTH)
         self._joints_pub = self.create_publisher(PoseArray, "~/joints", OUTPUT_DEPTH)
         self._smpl_pub = self.create_publisher(Float32MultiArray, "~/smpl", OUTPUT_DEPTH)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_DEPTH)
 
-        reliability = (ReliabilityPolicy.RELIABLE if self.get_parameter("input_qos").value
-                       == "reliable" else ReliabilityPolicy.BEST_EFFORT)
-        input_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=INPUT_DEPTH,
-                               reliability=reliability)
+        if self.get_parameter("input_qos").value == "reliable":
+            # KEEP_ALL: DDS itself never discards a frame we have not taken yet (a reliable
+            # writer gets back-pressure instead), so drop_policy none loses nothing even when a
+            # burst outruns the executor; which frames to skip is FrameQueue's decision alone.
+            # History is not a QoS compatibility term, so any publisher still matches.
+            input_qos = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                                   reliability=ReliabilityPolicy.RELIABLE)
+        else:
+            input_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=INPUT_DEPTH,
+                                   reliability=ReliabilityPolicy.BEST_EFFORT)
         self.create_subscription(message_class(settings.input_type), "keypoints",
                                  self._on_keypoints, input_qos)
         # Best effort matches both reliable and best-effort CameraInfo publishers; intrinsics
@@ -418,9 +430,16 @@ class MfpmNode(Node):
         try:
             output = self.pipeline.process(msg, receipt_ns)
         except AdapterError as error:
-            self.get_logger().warning(
-                f"malformed keypoint message rejected ({self.pipeline.stats.rejected} so far): "
-                f"{error}", throttle_duration_sec=WARN_EVERY_S)
+            # rclpy's throttle inspects the caller's source on every call (~1 ms, even when it
+            # stays silent), which would make a flood of bad messages cost more than the fits;
+            # a clock check in front keeps a rejected message at microseconds.
+            now = time.monotonic()
+            if now >= self._next_warning:
+                self._next_warning = now + WARN_EVERY_S
+                self.get_logger().warning(
+                    f"malformed keypoint message rejected ({self.pipeline.stats.rejected} so far, "
+                    f"next warning in {WARN_EVERY_S:g} s at the earliest): {error}",
+                    throttle_duration_sec=WARN_EVERY_S)
             return
         # Joints first: they are what planners wait for; the markers (maybe a mesh) are bigger.
         self._joints_pub.publish(output.joints)

@@ -2,7 +2,7 @@
 rclpy and bag_io only (`ros2 bag` is not available as a wheel).
 
     mfpm_play IN.mcap [--rate R] [--loop] [--topics T ...] [--clock] [--wait-for-subscribers]
-    mfpm_record OUT.mcap --topics T ... [--duration S] [--stop-after TOPIC=N]
+    mfpm_record OUT.mcap --topics T ... [--duration S] [--stop-after TOPIC=N] [--stop-when-idle S]
 
 The player publishes each message's serialized bytes exactly as stored (no re-encoding) at its
 recorded log time, scaled by --rate. The recorder subscribes with raw=True, learns each topic's
@@ -21,7 +21,6 @@ import sys
 import threading
 import time
 from collections import Counter
-from pathlib import Path
 
 from mfpm_ros.bag_io import (BagError, BagWriter, message_class, normalize_type_name,
                              open_bag, qos_yaml_from_profiles)
@@ -217,6 +216,10 @@ def record_parser() -> argparse.ArgumentParser:
                    help="stop after S seconds (default: run until SIGINT/SIGTERM)")
     p.add_argument("--stop-after", action="append", default=[], metavar="TOPIC=N",
                    help="stop once N messages of TOPIC are recorded (repeatable: all must be met)")
+    p.add_argument("--stop-when-idle", type=float, default=0.0, metavar="S",
+                   help="with --stop-after: also stop when none of those topics had a message for "
+                        "S seconds since the first one arrived (a lost message must not make the "
+                        "recorder wait forever)")
     return p
 
 
@@ -237,6 +240,7 @@ class Recorder:
         self.node, self.writer = node, writer
         self.wanted = list(dict.fromkeys(topics))
         self.counts: Counter = Counter()
+        self.last_message_s: dict[str, float] = {}   # topic -> time.monotonic() of its last message
         self.subscriptions = {}
         self.skipped: dict[str, str] = {}
 
@@ -280,6 +284,7 @@ class Recorder:
             published = int(info.get("source_timestamp") or received)
             self.writer.write(topic, raw, received, publish_time_ns=published)
             self.counts[topic] += 1
+            self.last_message_s[topic] = time.monotonic()
         return on_message
 
     def subscribed_all(self) -> bool:
@@ -329,6 +334,13 @@ def record_main(argv: list[str] | None = None) -> int:
                 break
             if targets and all(recorder.counts[t] >= n for t, n in targets.items()):
                 reason = "message counts reached"
+                break
+            heard = [recorder.last_message_s[t] for t in targets if t in recorder.last_message_s]
+            if (args.stop_when_idle > 0 and heard
+                    and time.monotonic() - max(heard) >= args.stop_when_idle):
+                missing = ", ".join(f"{t} {recorder.counts[t]}/{n}" for t, n in targets.items()
+                                    if recorder.counts[t] < n)
+                reason = f"idle for {args.stop_when_idle:g} s before the counts were reached ({missing})"
                 break
             if time.monotonic() >= next_discovery and not recorder.subscribed_all():
                 recorder.discover()

@@ -84,8 +84,28 @@ class NodeUnderTest:
             wait_until(lambda: self.ros.node.count_subscribers(topic) > 0
                        and self.ros.node.count_publishers(topic) > 0,
                        remaining(), f"{topic} to connect")
-        # The first report proves the diagnostics path is matched end to end.
+        # The graph can list an endpoint before DDS has matched it (and a reliable sample sent
+        # before the match is lost for a volatile reader), so prove every path end to end: a
+        # probe frame must come back on all three outputs, and a diagnostics report arrive.
+        def probe_answered() -> bool:
+            self.clear()
+            self.publish(self.probe_message())
+            try:
+                wait_until(lambda: self.joints and self.smpl and self.markers, 3.0, "probe")
+            except TimeoutError:
+                self.process.assert_running()
+                return False
+            return True
+        wait_until(probe_answered, remaining(), f"a probe frame through {self.fqn}", poll_s=0.0)
         wait_until(lambda: self.diagnostics, remaining(), f"a report on {self.diagnostics_topic}")
+        self.clear()
+
+    def probe_message(self):
+        """One fittable frame (pose_array: stamped 1 ns, long before any test's stamps)."""
+        keypoints = sequence().frames[0].keypoints
+        if self.message_type.__name__ == "PoseArray":
+            return pose_array_message(keypoints, 1, "probe")
+        return float32_message(keypoints)
 
     def publish(self, msg) -> None:
         self.publisher.publish(msg)

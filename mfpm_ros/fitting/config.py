@@ -94,7 +94,10 @@ class FitConfig:
     shape_prior_weights: tuple[float, ...] = (100.0, 50.0, 10.0, 5.0)
     # [SMPLify] the angle prior weight is 0.317 * the pose prior weight of the stage
     angle_prior_factor: float = 0.317
-    body_iterations: tuple[int, ...] = (4, 4, 4, 8)   # LM iterations per step [measured]
+    # LM iterations per annealing step [measured on noisy synthetic frames: (4,4,4,8) 82.1,
+    # (2,2,4,8) 79.7, (2,2,3,6) 79.1 mm PA-MPJPE: the strongly regularised first steps only
+    # need to place the body; more iterations there hold it closer to the neutral pose]
+    body_iterations: tuple[int, ...] = (2, 2, 3, 6)
     # [SMPLify] sph_coll weight 1e3 (on its Gaussian overlap); here on sphere overlap in metres
     interpenetration_weight: float = 1000.0
     use_interpenetration: bool = True
@@ -111,6 +114,10 @@ class FitConfig:
     # worse, the depth of the pelvis drifts). neutral_sigma_rad (one width for all) is used
     # when the fraction is 0.
     neutral_sigma_range_fraction: float = 0.4
+    # The pull is Geman-McClure-shaped in units of sigma, saturating beyond ~robust sigmas, so
+    # a pose far from standing (a squat) is not pulled back ever harder: PA-MPJPE 84 -> 82 mm
+    # on the noisy synthetic frames, noise-free fits unchanged [measured]. 0 = quadratic.
+    neutral_robust: float = 1.0
     neutral_sigma_rad: float = 1.0
     # Range limits (anatomical ranges, see priors.py) act with this constant residual weight per
     # radian of violation, not annealed: they are limits, not a preference [measured].

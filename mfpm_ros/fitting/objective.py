@@ -150,7 +150,7 @@ class Objective:
                 out["pose_prior"] = Pr.gmm_residuals(pose, f.gmm, t.pose_weight)
             else:
                 out["pose_prior"] = Pr.neutral_residuals(pose, f.neutral_pose, t.pose_weight,
-                                                         f.neutral_sigma(cfg))
+                                                         f.neutral_sigma(cfg), cfg.neutral_robust)
         if t.range_weight > 0 and f.gmm is None:
             out["range"] = Pr.range_residuals(pose, f.range_lo, f.range_hi, t.range_weight)
         if t.angle_weight > 0:

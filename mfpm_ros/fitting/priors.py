@@ -136,12 +136,17 @@ def range_residuals(body_pose: Tensor, lo: Tensor, hi: Tensor, weight: float) ->
     return weight * (torch.relu(body_pose - hi) + torch.relu(lo - body_pose))
 
 
-def neutral_residuals(body_pose: Tensor, neutral: Tensor, weight: float, sigma_rad
-                      ) -> Tensor:
+def neutral_residuals(body_pose: Tensor, neutral: Tensor, weight: float, sigma_rad,
+                      robust: float = 0.0) -> Tensor:
     """(..., 69) -> (..., 69): ``weight * sqrt(0.5) * (theta - neutral) / sigma`` -- the weak
     pull to a neutral pose, a single wide Gaussian in SMPLify's 0.5 * Mahalanobis form.
-    sigma_rad: a float or (69,) per component."""
-    return (weight * math.sqrt(0.5) / sigma_rad) * (body_pose - neutral)
+    sigma_rad: a float or (69,) per component. ``robust`` > 0 makes it a Geman-McClure pull in
+    units of sigma (``u c / sqrt(c^2 + u^2)``): the same near neutral, but a pose far from
+    neutral (a deep squat) is not pulled back harder the further it is."""
+    u = (body_pose - neutral) / sigma_rad
+    if robust > 0:
+        u = u * (robust * torch.rsqrt(robust * robust + u * u))
+    return (weight * math.sqrt(0.5)) * u
 
 
 # --- SMPLify's Gaussian mixture pose prior ----------------------------------------------------
