@@ -382,11 +382,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--model", default=None, help="model file (default: the open model)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=210)
+    parser.add_argument("--float64", action="store_true", help="time in float64 (default float32)")
     args = parser.parse_args(argv)
     if not args.bench:
         parser.print_help()
         return 0
-    model = load_body_model(args.model)
+    model = load_body_model(args.model, dtype=torch.float64 if args.float64 else torch.float32)
     print(f"model {model.name}: {model.num_vertices} vertices, {len(model.landmarks)} landmarks, "
           f"pose correctives: {model.posedirs is not None}; torch {torch.__version__}, "
           f"{args.threads} threads, {model.dtype}, CPU")

@@ -60,12 +60,32 @@ class NodeUnderTest:
         ns = self.namespace
         self.fqn = f"{ns}/mfpm"
         self.joints = self.ros.collect(f"{self.fqn}/joints", PoseArray, qos=1000)
-        self.markers = self.ros.collect(f"{self.fqn}/markers", MarkerArray, qos=1000)
+        # Raw: a mesh MarkerArray takes ~0.1 s to decode in Python, which would make this
+        # process, not the node, the bottleneck; `markers` decodes on demand.
+        self.markers_raw = self.ros.collect(f"{self.fqn}/markers", MarkerArray, qos=1000, raw=True)
+        self._decoded: list = []
         self.smpl = self.ros.collect(f"{self.fqn}/smpl", Float32MultiArray, qos=1000)
         self.diagnostics_topic = f"{ns}/diagnostics"
         self.diagnostics = self.ros.collect(self.diagnostics_topic, DiagnosticArray, qos=100)
         # Deep enough that a fast burst is never overwritten before DDS delivers it.
         self.publisher = self.ros.publisher(f"{ns}/keypoints", self.message_type, qos=20000)
+
+    @property
+    def markers(self) -> list:
+        """The MarkerArrays received so far (decoded once each)."""
+        from rclpy.serialization import deserialize_message
+        from visualization_msgs.msg import MarkerArray
+
+        while len(self._decoded) < len(self.markers_raw):
+            self._decoded.append(deserialize_message(self.markers_raw[len(self._decoded)], MarkerArray))
+        return list(self._decoded)
+
+    def last_markers(self, count: int) -> list:
+        """The newest `count` MarkerArrays, decoding only those."""
+        from rclpy.serialization import deserialize_message
+        from visualization_msgs.msg import MarkerArray
+
+        return [deserialize_message(raw, MarkerArray) for raw in self.markers_raw[-count:]]
 
     def wait_ready(self) -> None:
         """The node has loaded its model (its publishers exist) and each side hears the other."""
@@ -91,7 +111,7 @@ class NodeUnderTest:
             self.clear()
             self.publish(self.probe_message())
             try:
-                wait_until(lambda: self.joints and self.smpl and self.markers, 3.0, "probe")
+                wait_until(lambda: self.joints and self.smpl and self.markers_raw, 3.0, "probe")
             except TimeoutError:
                 self.process.assert_running()
                 return False
@@ -110,16 +130,20 @@ class NodeUnderTest:
     def publish(self, msg) -> None:
         self.publisher.publish(msg)
 
-    def wait_outputs(self, count: int, timeout_s: float = OUTPUT_TIMEOUT_S) -> None:
-        """`count` frames came back on each output topic (joints, smpl, markers)."""
+    def wait_outputs(self, count: int, timeout_s: float = OUTPUT_TIMEOUT_S, *,
+                     markers: bool = True) -> None:
+        """`count` frames came back on each output topic (joints, smpl and, unless markers is
+        False, markers: their history is short on purpose, see node.MARKER_DEPTH, so a long
+        burst of mesh markers may lose some to a slow subscriber)."""
         def done() -> bool:
             self.process.assert_running()
-            return min(len(self.joints), len(self.smpl), len(self.markers)) >= count
+            return min(len(self.joints), len(self.smpl),
+                       len(self.markers_raw) if markers else count) >= count
         try:
             wait_until(done, timeout_s, f"{count} outputs from {self.fqn}")
         except TimeoutError as error:
             raise TimeoutError(f"{error} (joints {len(self.joints)}, smpl {len(self.smpl)}, "
-                               f"markers {len(self.markers)}); the node's threads:\n"
+                               f"markers {len(self.markers_raw)}); the node's threads:\n"
                                f"{self.stacks()}") from None
 
     def stacks(self) -> str:
@@ -132,7 +156,7 @@ class NodeUnderTest:
         return self.process.output()[-6000:]
 
     def clear(self) -> None:
-        for received in (self.joints, self.markers, self.smpl, self.diagnostics):
+        for received in (self.joints, self.markers_raw, self.smpl, self.diagnostics, self._decoded):
             received.clear()
 
     def latest_diagnostics(self, after_ns: int = 0) -> dict[str, str]:
@@ -196,7 +220,7 @@ def get_parameters(ros: TestNode, node_fqn: str, names: Sequence[str]) -> dict:
 
 @lru_cache(maxsize=None)
 def sequence(people: int = 1, seconds: float = 2.0, rate_hz: float = 30.0, layout: str = "body25",
-             name: str = "Walking", view_deg: float = 20.0, start_ns: int = 1_000_000_000_000):
+             name: str = "Chatting", view_deg: float = 20.0, start_ns: int = 1_000_000_000_000):
     """A synthetic sequence from the real (shipped open) model with exact keypoints: the fitter
     is told the true camera, so its 3D joints can be compared with the generating truth."""
     from mfpm_ros.synth import CorruptionConfig, SynthConfig, make_sequence

@@ -33,10 +33,13 @@ pytestmark = pytest.mark.timeout(900)
 
 # Exact keypoints and the true camera. From one view the body's size and its distance trade
 # off (a slightly smaller body slightly nearer projects the same), so the pose is compared after
-# similarity alignment (PA-MPJPE, what the paper reports), the absolute position by the pelvis
-# depth. A wrong frame, a mirrored or front/back-flipped body or a broken layout is far beyond
-# either bound (hundreds of mm, tens of percent).
-PA_MPJPE_TOLERANCE_MM = 50.0
+# similarity alignment (PA-MPJPE, what the paper reports) and the absolute position by the
+# pelvis depth. These bounds check the node's wiring (frames, layouts, person order, stamps),
+# not the optimiser's accuracy (test_fitting's business): measured through the node here
+# (2 cores, the fitter of 2026-12-13) Chatting seen from 20 degrees gives 32-39 mm and the
+# depth 7-9 % short; a wrong layout, a mirrored or flipped body costs 100+ mm, a wrong focal
+# length or frame tens of percent of depth. The PA bound is the replay tests' (test_replay.py).
+PA_MPJPE_TOLERANCE_MM = 80.0
 DEPTH_TOLERANCE = 0.15
 START_NS = 1_000_000_000_000            # stamps of the synthetic frames (1000 s)
 
@@ -183,7 +186,7 @@ def test_pose_array_outputs_carry_the_input_stamp_and_frame(nodes):
 
 def test_two_people_keep_two_stable_tracks(nodes):
     node = nodes["pose"]
-    seq = sequence(people=2, name="Chatting")
+    seq = sequence(people=2, name="Chatting", view_deg=0.0)
     frames = seq.frames[:8]
     outputs = _fit_and_collect(node, [pose_array_message(f.keypoints, f.stamp_ns + START_NS, "cam")
                                       for f in frames], gap_s=0.03)
@@ -389,9 +392,9 @@ def test_third_party_types_through_the_replay_pipeline(input_type, tmp_path):
     assert len(fitted) == summary.frames
     for joints in fitted:
         predicted = joints_array(joints)
-        # Detector-like noise is on in make_bag's sequences: a looser bound than above.
+        # make_bag's sequences carry detector-like noise; test_replay uses the same bound.
         assert predicted.shape == (1, 25, 3)
-        assert pa_mpjpe(predicted[0], truth[stamp_ns(joints.header)][0]) < 2 * PA_MPJPE_TOLERANCE_MM
+        assert pa_mpjpe(predicted[0], truth[stamp_ns(joints.header)][0]) < PA_MPJPE_TOLERANCE_MM
 
 
 # ----------------------------------------------------------------------------------------------

@@ -255,13 +255,13 @@ def test_parameters_changed_while_fitting(nodes, tmp_path):
         wait_until(lambda: node.get_parameters("model_path")["model_path"] == str(model_copy), 30,
                    "model_path reverted after the broken file")
         streamer.join(30)
-        node.wait_outputs(len(frames), timeout_s=180)
+        node.wait_outputs(len(frames), timeout_s=180, markers=False)
     finally:
         stop.set()
         streamer.join(5)
     assert [stamp_ns(j.header) for j in node.joints] == [stamp_ns(f.header) for f in frames]
     assert all(len(j.poses) == 25 and all_finite(j) for j in node.joints)
-    assert all(all_finite(m) for m in node.markers)
+    assert all(all_finite(m) for m in node.last_markers(10))
     log = node.process.output()[log_before:]
     assert log.count("applied between frames") >= len(changes)
     assert "parameter change refused, keeping the previous model" in log and str(broken) in log

@@ -141,12 +141,23 @@ class FitConfig:
 
     # --- warm start (tracking) ----------------------------------------------------------------------
     warm_iterations: int = 3            # [measured] final stage (body + head) iterations
-    temporal_pose_weight: float = 20.0  # residual weight per radian of frame-to-frame change
-    temporal_shape_weight: float = 50.0  # per unit of beta change (a person's shape is constant)
-    temporal_transl_weight: float = 20.0  # per metre of frame-to-frame translation change
+    # Temporal smoothness: residual weight per radian of frame-to-frame change of the pose and
+    # the global orientation, per unit of beta, per metre of translation. [measured on 30 Hz
+    # synthetic sequences: pose/transl weight 20 -> 5 lowered the tracked PA-MPJPE from 65 to
+    # 59 mm: a stiffer term makes the warm fit lag behind the motion]
+    temporal_pose_weight: float = 5.0
+    temporal_shape_weight: float = 50.0  # a person's shape does not change
+    temporal_transl_weight: float = 5.0
     # Cold fallback when the warm fit's mean reprojection error exceeds this fraction of the
     # 2D torso height (about 10 cm on an adult) [measured].
     warm_fallback_rel_error: float = 0.12
+    # ... or when its joint energy per keypoint exceeds ratio x that of the track's last cold
+    # fit + floor (reference px^2): a warm start can slide into a worse basin whose 2D error
+    # is still small; the cold refit is kept only if its energy is clearly lower [measured: on 30 Hz
+    # synthetic sequences the warm fits of a bent-over person drifted to twice the cold energy].
+    warm_fallback_energy_ratio: float = 1.5
+    warm_fallback_energy_floor: float = 1.0
+    warm_replace_ratio: float = 0.7      # cold replaces warm if its energy is below this x warm
 
     def __post_init__(self) -> None:
         if len(self.pose_prior_weights) != len(self.shape_prior_weights) or \

@@ -101,6 +101,12 @@ def _model_as_float64(model: BodyModel, device) -> BodyModel:
     return dataclasses.replace(model, **changes)
 
 
+def _fit_energy(result) -> float:
+    """A fit's energy without the temporal term (comparable between warm and cold fits)."""
+    e = result.energy
+    return e.get("total", math.inf) - e.get("temporal", 0.0)
+
+
 def _finite_params(result) -> bool:
     try:
         p = result.params()
@@ -273,11 +279,24 @@ class Fitter:
         cold = [i for i in range(people) if i not in warm]
         with torch.no_grad():
             if warm:
-                redo = self._fit_warm(warm, [init[i] for i in warm], info, camera, target,
-                                      weight, results, with_vertices)
+                redo, kept = self._fit_warm(warm, [init[i] for i in warm], info, camera, target,
+                                            weight, results, with_vertices)
                 cold = sorted(cold + redo)
+            else:
+                kept = {}
             if cold:
                 self._fit_cold(cold, info, camera, target, weight, results, with_vertices)
+            for i, warm_result in kept.items():
+                # a cold refit replaces the doubtful warm fit only when clearly better: the warm
+                # fit carries the track's history, the cold one only this frame
+                cold_result = results[i]
+                if not cold_result.fitted or _fit_energy(cold_result) > \
+                        self.config.warm_replace_ratio * _fit_energy(warm_result):
+                    warm_result.timing_ms.update({k: v for k, v in cold_result.timing_ms.items()
+                                                  if k not in warm_result.timing_ms})
+                    warm_result.iterations.update({f"cold_{k}": v for k, v in
+                                                   cold_result.iterations.items()})
+                    results[i] = warm_result
         total = (time.perf_counter() - started) * 1e3
         for r in results:
             r.timing_ms["total"] = total
@@ -414,14 +433,23 @@ class Fitter:
         enough = (targets.weight[:, info.body_rows_t] > 0).sum(-1) >= 4
         params, used = S.warm_stage(self, info, camera, targets, params, cfg)
         timing = {"warm": (time.perf_counter() - t0) * 1e3}
-        redo = []
+        redo, kept = [], {}
         finals = self._finish(ids, params, targets, info, camera, results, with_vertices, timing,
                               {"warm": used}, extra=None, head=cfg.use_head_term, temporal=inits)
         for k, i in enumerate(ids):
             rel = finals[k]
-            if not bool(enough[k]) or not math.isfinite(rel) or rel > cfg.warm_fallback_rel_error:
-                redo.append(i)     # cold fit replaces it; the warm timing is carried over
-        return redo
+            result = results[i]
+            if not bool(enough[k]) or not math.isfinite(rel) or not result.fitted:
+                redo.append(i)                 # unusable: the cold fit replaces it
+                continue
+            per_point = result.energy["joints_per_point"]
+            reference = result.energy["reference_per_point"]
+            poor = rel > cfg.warm_fallback_rel_error or per_point > \
+                cfg.warm_fallback_energy_ratio * reference + cfg.warm_fallback_energy_floor
+            if poor:
+                redo.append(i)                 # doubtful: refit cold, keep the better
+                kept[i] = result
+        return redo, kept
 
     # outputs
     def _finish(self, ids, params, targets, info, camera, results, with_vertices, timing, iters,
@@ -454,6 +482,7 @@ class Fitter:
         torso_h = torch.linalg.vector_norm(0.5 * (torso_uv[:, 0] + torso_uv[:, 1])
                                            - 0.5 * (torso_uv[:, 2] + torso_uv[:, 3]), dim=-1)
         rel = (px_err / torso_h.clamp(min=1e-9)).tolist()
+        body_weight = targets.weight[:, rows].sum(-1)
         joints25 = (self._output @ points).numpy()
         rotations25 = out.rotations[:, self._output_rotation_joints].numpy()
         verts = None
@@ -466,6 +495,12 @@ class Fitter:
             energy["total"] = float(sum(v for n_, v in energy.items() if n_ != "orientation"
                                         and (head or n_ != "head")))
             energy["mean_reproj_px"] = float(px_err[k])
+            energy["joints_per_point"] = float(energies["joints"][k] / body_weight[k].clamp(min=1e-9))
+            reference = None
+            if temporal is not None:
+                reference = temporal[k].energy.get("reference_per_point")
+            energy["reference_per_point"] = float(reference) if reference is not None and \
+                math.isfinite(reference) else energy["joints_per_point"]
             if extra is not None and math.isfinite(extra["alt"][k]):
                 energy["orientation_other"] = float(extra["alt"][k])
             its = {name: int(v[k]) for name, v in iters.items()}
