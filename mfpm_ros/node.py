@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import faulthandler
+import functools
 import math
 import os
 import signal
@@ -46,8 +47,9 @@ from std_msgs.msg import Float32MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from msg_adapters.inputs import INPUT_TYPES, AdapterError, message_class
-from mfpm_ros.body_model import OPEN_MODEL, ModelFileError
-from mfpm_ros.pipeline import DEVICE_CHOICES, LAYOUT_CHOICES, Pipeline, PipelineSettings
+from mfpm_ros.safe_pickle import ModelFileError
+# mfpm_ros.pipeline (torch, the model code: ~3 s to import) is imported only once main() has
+# installed its signal handlers, so even a Ctrl-C right after start exits cleanly.
 
 RCLError = _rclpy.RCLError       # what rcl raises for unusable --ros-args
 NODE_NAME = "mfpm"
@@ -83,9 +85,6 @@ def _int_range(low: int, high: int) -> dict:
     return {"integer_range": [IntegerRange(from_value=low, to_value=high, step=1)]}
 
 
-_DEFAULTS = PipelineSettings()
-
-
 @dataclass(frozen=True)
 class ParameterSpec:
     name: str
@@ -101,62 +100,84 @@ class ParameterSpec:
                                    additional_constraints=self.constraints, **self.extra)
 
 
-PARAMETERS: tuple[ParameterSpec, ...] = (
-    # The subscription's type and QoS are fixed when it is created: read-only.
-    ParameterSpec("input_type", _DEFAULTS.input_type,
-                  "message type on `keypoints`", read_only=True,
-                  constraints="one of " + ", ".join(INPUT_TYPES)),
-    ParameterSpec("keypoint_layout", _DEFAULTS.keypoint_layout,
-                  "keypoint order of float32_multiarray/pose_array inputs; auto = from the count",
-                  constraints="one of " + ", ".join(LAYOUT_CHOICES)),
-    ParameterSpec("model_path", _DEFAULTS.model_path,
-                  "body model file (.npz/.pkl SMPL); empty = the shipped open model",
-                  constraints="empty or an existing readable file"),
-    ParameterSpec("gmm_path", _DEFAULTS.gmm_path,
-                  "SMPLify pose prior (gmm_08.pkl); empty = the built-in prior",
-                  constraints="empty or an existing readable file"),
-    ParameterSpec("focal_length_px", _DEFAULTS.focal_length_px,
-                  "focal length in pixels, used until a CameraInfo arrives",
-                  extra=_float_range(1.0, 1.0e6)),
-    ParameterSpec("image_width", _DEFAULTS.image_width,
-                  "image width in pixels (principal point at the centre) until a CameraInfo arrives",
-                  extra=_int_range(1, 100_000)),
-    ParameterSpec("image_height", _DEFAULTS.image_height,
-                  "image height in pixels until a CameraInfo arrives",
-                  extra=_int_range(1, 100_000)),
-    ParameterSpec("camera_frame", _DEFAULTS.camera_frame,
-                  "frame id of the outputs for inputs without a header (float32_multiarray)"),
-    ParameterSpec("use_head_term", _DEFAULTS.use_head_term,
-                  "MFPM head term (nose, eyes, ears)"),
-    ParameterSpec("use_orientation_term", _DEFAULTS.use_orientation_term,
-                  "MFPM orientation term and front/back flip test"),
-    ParameterSpec("publish_mesh", _DEFAULTS.publish_mesh,
-                  "publish the fitted mesh in the `mesh` marker namespace"),
-    ParameterSpec("mesh_rate_hz", _DEFAULTS.mesh_rate_hz,
-                  "highest mesh rate (input stamp time); 0 = no mesh",
-                  extra=_float_range(0.0, 1000.0)),
-    ParameterSpec("marker_lifetime_s", _DEFAULTS.marker_lifetime_s,
-                  "marker lifetime so stale bodies disappear; 0 = forever",
-                  extra=_float_range(0.0, 3600.0)),
-    ParameterSpec("max_people", _DEFAULTS.max_people,
-                  "most people fitted per frame (the most confident are kept)",
-                  extra=_int_range(1, 100)),
-    ParameterSpec("input_qos", "reliable",
-                  "reliability of the keypoint subscription", read_only=True,
-                  constraints="one of " + ", ".join(QOS_CHOICES)),
-    ParameterSpec("drop_policy", "latest",
-                  "latest: fit the newest frame and count the skipped ones; none: fit every frame "
-                  "in order (replay, tests)", constraints="one of " + ", ".join(DROP_POLICIES)),
-    ParameterSpec("device", _DEFAULTS.device,
-                  "torch device of the optimiser", constraints="one of " + ", ".join(DEVICE_CHOICES)),
-)
-_SPECS = {spec.name: spec for spec in PARAMETERS}
-_SETTINGS_FIELDS = tuple(f.name for f in dataclasses.fields(PipelineSettings))
+@functools.cache
+def parameter_specs() -> tuple[ParameterSpec, ...]:
+    """Every parameter of the node, in declaration (and config/mfpm.yaml) order."""
+    from mfpm_ros.pipeline import DEVICE_CHOICES, LAYOUT_CHOICES, PipelineSettings
+
+    defaults = PipelineSettings()
+    return (
+        # The subscription's type and QoS are fixed when it is created: read-only.
+        ParameterSpec("input_type", defaults.input_type,
+                      "message type on `keypoints`", read_only=True,
+                      constraints="one of " + ", ".join(INPUT_TYPES)),
+        ParameterSpec("keypoint_layout", defaults.keypoint_layout,
+                      "keypoint order of float32_multiarray/pose_array inputs; auto = from the "
+                      "count",
+                      constraints="one of " + ", ".join(LAYOUT_CHOICES)),
+        ParameterSpec("model_path", defaults.model_path,
+                      "body model file (.npz/.pkl SMPL); empty = the shipped open model",
+                      constraints="empty or an existing readable file"),
+        ParameterSpec("gmm_path", defaults.gmm_path,
+                      "SMPLify pose prior (gmm_08.pkl); empty = the built-in prior",
+                      constraints="empty or an existing readable file"),
+        ParameterSpec("focal_length_px", defaults.focal_length_px,
+                      "focal length in pixels, used until a CameraInfo arrives",
+                      extra=_float_range(1.0, 1.0e6)),
+        ParameterSpec("image_width", defaults.image_width,
+                      "image width in pixels until a CameraInfo arrives (principal point at the "
+                      "centre)",
+                      extra=_int_range(1, 100_000)),
+        ParameterSpec("image_height", defaults.image_height,
+                      "image height in pixels until a CameraInfo arrives",
+                      extra=_int_range(1, 100_000)),
+        ParameterSpec("camera_frame", defaults.camera_frame,
+                      "frame id of the outputs for inputs without a header (float32_multiarray)"),
+        ParameterSpec("use_head_term", defaults.use_head_term,
+                      "MFPM head term (nose, eyes, ears)"),
+        ParameterSpec("use_orientation_term", defaults.use_orientation_term,
+                      "MFPM orientation term and front/back flip test"),
+        ParameterSpec("publish_mesh", defaults.publish_mesh,
+                      "publish the fitted mesh in the `mesh` marker namespace"),
+        ParameterSpec("mesh_rate_hz", defaults.mesh_rate_hz,
+                      "highest mesh rate (input stamp time); 0 = no mesh",
+                      extra=_float_range(0.0, 1000.0)),
+        ParameterSpec("marker_lifetime_s", defaults.marker_lifetime_s,
+                      "marker lifetime so stale bodies disappear; 0 = forever",
+                      extra=_float_range(0.0, 3600.0)),
+        ParameterSpec("max_people", defaults.max_people,
+                      "most people fitted per frame (the most confident are kept)",
+                      extra=_int_range(1, 100)),
+        ParameterSpec("input_qos", "reliable",
+                      "reliability of the keypoint subscription", read_only=True,
+                      constraints="one of " + ", ".join(QOS_CHOICES)),
+        ParameterSpec("drop_policy", "latest",
+                      "latest: fit the newest frame and count the skipped ones; none: fit every "
+                      "frame in order (replay, tests)",
+                      constraints="one of " + ", ".join(DROP_POLICIES)),
+        ParameterSpec("device", defaults.device,
+                      "torch device of the optimiser",
+                      constraints="one of " + ", ".join(DEVICE_CHOICES)),
+    )
+
+
+def _spec(name: str) -> ParameterSpec | None:
+    return next((spec for spec in parameter_specs() if spec.name == name), None)
+
+
+def _settings_fields() -> tuple[str, ...]:
+    """The parameters that are processing settings (PipelineSettings' fields)."""
+    from mfpm_ros.pipeline import PipelineSettings
+
+    return tuple(f.name for f in dataclasses.fields(PipelineSettings))
 
 
 def check_value(name: str, value: Any) -> str:
     """Why `value` is not acceptable for parameter `name` ('' when it is). Covers what the
     descriptors' ranges cannot say; PipelineSettings.validate() covers the rest."""
+    from mfpm_ros.body_model import OPEN_MODEL
+    from mfpm_ros.pipeline import DEVICE_CHOICES, LAYOUT_CHOICES
+
     if name == "input_type":
         if value not in INPUT_TYPES:
             return f"input_type '{value}' is not one of {', '.join(INPUT_TYPES)}"
@@ -250,10 +271,6 @@ class FrameQueue:
             self._closed = True
             self._condition.notify_all()
 
-    @property
-    def closed(self) -> bool:
-        return self._closed
-
 
 class MfpmNode(Node):
     def __init__(self, **kwargs) -> None:
@@ -262,7 +279,7 @@ class MfpmNode(Node):
         # (-p or --params-file) is refused by the same code as a later set_parameters.
         self.add_pre_set_parameters_callback(self._coerce_numbers)
         self.add_on_set_parameters_callback(self._validate_parameters)
-        self.declare_parameters("", [(s.name, s.default, s.descriptor()) for s in PARAMETERS])
+        self.declare_parameters("", [(s.name, s.default, s.descriptor()) for s in parameter_specs()])
 
         self._lock = threading.Lock()          # guards the hand-over slots below
         self._pending_settings: PipelineSettings | None = None
@@ -270,6 +287,8 @@ class MfpmNode(Node):
         self._diagnostics_due = False
         self._stopping = threading.Event()
         self._next_warning = 0.0               # monotonic time of the next allowed warning
+
+        from mfpm_ros.pipeline import Pipeline
 
         settings = self._settings()
         self.pipeline = Pipeline(settings)     # loads the model: ModelFileError propagates
@@ -304,6 +323,8 @@ class MfpmNode(Node):
                                  qos_profile_sensor_data)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._on_diagnostics_timer)
 
+        if os.environ.get("MFPM_EXP_SWITCH"):
+            sys.setswitchinterval(float(os.environ["MFPM_EXP_SWITCH"]))
         self._worker = threading.Thread(target=self._work, name="mfpm_worker", daemon=True)
         self._worker.start()
 
@@ -311,14 +332,15 @@ class MfpmNode(Node):
 
     def _settings(self, changes: dict | None = None) -> PipelineSettings:
         """PipelineSettings from the current parameter values, with `changes` on top."""
+        from mfpm_ros.pipeline import PipelineSettings
+
         values = {}
-        for name in _SETTINGS_FIELDS:
+        for name in _settings_fields():
             if changes and name in changes:
                 values[name] = changes[name]
             elif self.has_parameter(name):
                 values[name] = self.get_parameter(name).value
-            else:   # still being declared
-                values[name] = getattr(_DEFAULTS, name)
+            # else: still being declared, PipelineSettings' default
         return PipelineSettings(**values)
 
     def _coerce_numbers(self, parameters: list[Parameter]) -> list[Parameter]:
@@ -326,7 +348,7 @@ class MfpmNode(Node):
         than refusing it for its type."""
         coerced = []
         for parameter in parameters:
-            spec = _SPECS.get(parameter.name)
+            spec = _spec(parameter.name)
             if (spec is not None and isinstance(spec.default, float)
                     and parameter.type_ == Parameter.Type.INTEGER):
                 parameter = Parameter(parameter.name, Parameter.Type.DOUBLE, float(parameter.value))
@@ -350,7 +372,7 @@ class MfpmNode(Node):
         names = {p.name for p in parameters}
         if "drop_policy" in names:
             self._queue.set_policy(self.get_parameter("drop_policy").value)
-        if names & set(_SETTINGS_FIELDS):
+        if names & set(_settings_fields()):
             with self._lock:
                 self._pending_settings = self._settings()
             self._queue.wake()
@@ -420,7 +442,7 @@ class MfpmNode(Node):
                         if getattr(previous, name) != getattr(settings, name)]
             self.set_parameters(reverted)
             return
-        changed = [name for name in _SETTINGS_FIELDS
+        changed = [name for name in _settings_fields()
                    if getattr(previous, name) != getattr(settings, name)]
         if changed:
             self.get_logger().info("applied between frames: " + ", ".join(

@@ -90,6 +90,7 @@ class Bench:
         self.arrivals: list[float] = []          # monotonic arrival time of each ~/joints
         self.mesh_arrivals: list[float] = []
         self._lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)   # notified on every ~/joints
         from geometry_msgs.msg import PoseArray
         from std_msgs.msg import Float32MultiArray
         from visualization_msgs.msg import MarkerArray
@@ -100,6 +101,9 @@ class Bench:
         # meshes in Python would steal the node's CPU time on a 2-core machine.
         self.ros.create_subscription(PoseArray, "/mfpm/joints", self._on_joints, reliable, raw=True)
         self.ros.create_subscription(MarkerArray, "/mfpm/markers", self._on_markers, reliable, raw=True)
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.node_report: dict[str, str] = {}
+        self.ros.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         self.publisher = self.ros.create_publisher(self.msg_type, "/keypoints", reliable)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.ros)
@@ -114,8 +118,12 @@ class Bench:
             pass
 
     def _on_joints(self, _raw: bytes) -> None:
-        with self._lock:
+        with self._arrived:
             self.arrivals.append(time.monotonic())
+            self._arrived.notify_all()
+
+    def _on_diagnostics(self, msg) -> None:
+        self.node_report = {kv.key: kv.value for status in msg.status for kv in status.values}
 
     def _on_markers(self, raw: bytes) -> None:
         if len(raw) > MESH_BYTES:
@@ -149,7 +157,7 @@ class Bench:
                 raise RuntimeError(f"mfpm_node exited ({self.node_process.returncode}); log: {self.log.name}")
             if time.monotonic() > deadline:
                 raise RuntimeError(f"timed out waiting for {what}; node log: {self.log.name}")
-            time.sleep(0.01)
+            time.sleep(0.05)
 
     def received(self) -> int:
         with self._lock:
@@ -177,11 +185,12 @@ class Bench:
         first, sent = self.received(), 0
         started = time.monotonic()
         while time.monotonic() - started < seconds:
-            if sent - (self.received() - first) < WINDOW:
-                self.publisher.publish(self.message(sent))
-                sent += 1
-            else:
-                time.sleep(0.0005)
+            # Sleep on the arrival condition, not in a polling loop: on 2 cores a busy bench
+            # would steal the node's CPU and measure itself.
+            with self._arrived:
+                self._arrived.wait_for(lambda: sent - (len(self.arrivals) - first) < WINDOW, 5.0)
+            self.publisher.publish(self.message(sent))
+            sent += 1
         self.wait(lambda: self.received() >= first + sent, 60, "the capacity phase's frames")
         return (self.received() - first) / (time.monotonic() - started)
 
@@ -208,6 +217,8 @@ class Bench:
         publish_end = time.monotonic()
         self.wait(lambda: self.received() >= first + count, 120, "the steady run's frames")
         rss.append((time.monotonic() - started, self.rss_mb()))
+        time.sleep(1.5)                                   # one more /diagnostics report
+        report = dict(self.node_report)
         with self._lock:
             arrivals = self.arrivals[first:first + count]
             meshes = [t for t in self.mesh_arrivals if started <= t]
@@ -224,6 +235,9 @@ class Bench:
                 latency_ms[np.asarray(published) >= publish_end - 60.0], 50)),
             "mesh_rate_hz": len(meshes) / duration if duration > 0 else 0.0,
             "rss_mb": rss,
+            # The node's own figures (its fit time per frame, recent frames; drops must be 0).
+            "node_fit_ms": {"mean": report.get("fit_latency_mean_ms"), "p95": report.get("fit_latency_p95_ms")},
+            "node_dropped": report.get("dropped"),
         }
 
     def close(self) -> int:
@@ -260,6 +274,8 @@ def _report(results: dict) -> str:
         f"  (last minute p50 {steady['latency_last_minute_p50_ms']:.1f} ms)",
         "  node resident memory (MB) over time (s): " + ", ".join(
             f"{t:.0f}s {mb:.0f}" for t, mb in steady["rss_mb"]),
+        f"  node's own report: fit mean {steady['node_fit_ms']['mean']} ms, p95 "
+        f"{steady['node_fit_ms']['p95']} ms (last frames), dropped {steady['node_dropped']}",
         f"  RSS at the end {steady['rss_mb'][-1][1]:.0f} MB   target <= 1536 MB after 5 minutes",
     ]
     return "\n".join(lines)

@@ -3,6 +3,7 @@ or without the requested topic. The CLIs exit non-zero with one line naming the 
 problem, and leave no output file behind."""
 from __future__ import annotations
 
+import os
 import random
 import struct
 import subprocess
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from mfpm_ros.bag_io import MCAP_MAGIC, BagError, open_bag
+from mfpm_ros.bag_io import MCAP_MAGIC, BagError, BagWriter, open_bag
 from mfpm_ros.make_bag import make_bag
 
 REPO = Path(__file__).resolve().parents[1]
@@ -26,9 +27,13 @@ def small_bag(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def tiny_bag(tmp_path_factory) -> Path:
-    """Two frames: small enough to cut at every single byte."""
+    """Two topics, three messages, every MCAP section (header, schemas, channels, a chunk,
+    message indexes, summary, footer): small enough to cut at every single byte."""
     path = tmp_path_factory.mktemp("bags") / "tiny.mcap"
-    make_bag(str(path), sequence="demo", seconds=2 / 30)
+    with BagWriter(path, deterministic=True) as writer:
+        for t in (1, 2):
+            writer.write("/a", {"data": [float(t)] * 4}, t, "std_msgs/msg/Float32MultiArray")
+        writer.write("/b", {"data": "x"}, 3, "std_msgs/msg/String")
     return path
 
 
@@ -55,8 +60,9 @@ def _expect_bag_error(path: Path, *words: str) -> str:
 def test_truncated_at_every_byte_is_refused(tiny_bag, tmp_path):
     data = tiny_bag.read_bytes()
     cut = tmp_path / "cut.mcap"
-    for size in range(len(data)):
-        cut.write_bytes(data[:size])
+    cut.write_bytes(data)
+    for size in range(len(data) - 1, -1, -1):   # shorten one file in place: cheap
+        os.truncate(cut, size)
         _expect_bag_error(cut, "truncated", "empty")
 
 
@@ -116,14 +122,20 @@ def _run(module: str, *args: str) -> subprocess.CompletedProcess:
 
 def _bad_inputs(small_bag: Path, where: Path) -> dict[str, tuple[Path, str]]:
     data = small_bag.read_bytes()
-    truncated = where / "truncated.mcap"
-    truncated.write_bytes(data[: len(data) * 2 // 3])
+    cases = {}
+    # Cut just after the start marker, in the middle of the data, and one byte short.
+    for name, size in (("cut_at_8", 8), ("cut_in_half", len(data) // 2),
+                       ("cut_last_byte", len(data) - 1)):
+        path = where / f"{name}.mcap"
+        path.write_bytes(data[:size])
+        cases[name] = (path, "truncated")
     noise = where / "noise.mcap"
     noise.write_bytes(random.Random(2).randbytes(4096))
     empty = where / "empty.mcap"
     empty.write_bytes(b"")
-    return {"truncated": (truncated, "truncated"), "random": (noise, "not an MCAP file"),
-            "empty": (empty, "empty"), "missing": (where / "missing.mcap", "no such file")}
+    cases.update({"random": (noise, "not an MCAP file"), "empty": (empty, "empty"),
+                  "missing": (where / "missing.mcap", "no such file")})
+    return cases
 
 
 def _assert_one_clear_line(done: subprocess.CompletedProcess, tool: str, path: Path, word: str):
@@ -134,7 +146,8 @@ def _assert_one_clear_line(done: subprocess.CompletedProcess, tool: str, path: P
     assert str(path) in errors[0] and word in errors[0], errors[0]
 
 
-@pytest.mark.parametrize("case", ["truncated", "random", "empty", "missing"])
+@pytest.mark.parametrize("case", ["cut_at_8", "cut_in_half", "cut_last_byte", "random", "empty",
+                                  "missing"])
 def test_replay_refuses_bad_bags_and_writes_nothing(small_bag, tmp_path, case):
     inputs = tmp_path / "in"
     inputs.mkdir()

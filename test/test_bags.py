@@ -285,3 +285,58 @@ def test_open_bag_lists_topics_when_one_is_missing():
     text = str(error.value)
     assert "/nope" in text and "/keypoints (std_msgs/msg/Float32MultiArray)" in text
     assert str(BAGS / "demo.mcap") in text
+
+
+def _readme_commands() -> dict[str, list[str]]:
+    """bags/README.md's mfpm_make_bag command lines, by the file they write."""
+    import shlex
+
+    commands = {}
+    for line in (BAGS / "README.md").read_text().splitlines():
+        if line.startswith("mfpm_make_bag "):
+            words = shlex.split(line)[1:]
+            commands[Path(words[words.index("-o") + 1]).name] = words
+    return commands
+
+
+def _numbers(msg) -> np.ndarray:
+    """Every number in a decoded message, flattened (field order), for a tolerant comparison."""
+    values = []
+
+    def walk(value):
+        if hasattr(value, "get_fields_and_field_types"):
+            for name in value.get_fields_and_field_types():
+                walk(getattr(value, name))
+        elif hasattr(value, "__slots__") and not isinstance(value, (str, bytes)):
+            for name in value.__slots__:
+                walk(getattr(value, name))
+        elif isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
+            for item in (value.tolist() if hasattr(value, "tolist") else value):
+                walk(item)
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            values.append(float(value))
+    walk(msg)
+    return np.asarray(values)
+
+
+def test_readme_commands_remake_the_committed_bags(tmp_path):
+    """The commands in bags/README.md, run again, give the committed bags: same topics, times
+    and structure, numbers equal to float noise (another CPU may round the last bit of a
+    torch/BLAS result differently). Fails when the generator changed: rerun the commands."""
+    from mfpm_ros.make_bag import main
+
+    commands = _readme_commands()
+    assert set(commands) == set(COMMITTED)
+    for name, words in commands.items():
+        fresh = tmp_path / name
+        words = list(words)
+        words[words.index("-o") + 1] = str(fresh)
+        assert main(words) == 0
+        old, new = open_bag(BAGS / name), open_bag(fresh)
+        assert {t: i.message_count for t, i in old.topics.items()} == \
+               {t: i.message_count for t, i in new.topics.items()}, name
+        for a, b in zip(old.messages(), new.messages()):
+            assert (a.topic, a.log_time_ns) == (b.topic, b.log_time_ns), name
+            x, y = _numbers(a.msg), _numbers(b.msg)
+            assert x.shape == y.shape and np.allclose(x, y, rtol=1e-6, atol=1e-4), \
+                f"{name} {a.topic} at {a.log_time_ns}: regenerate with bags/README.md's command"

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fit_helpers import BODY_JOINTS, CAMERA, FRONT_POSE, WALK_POSE, detections, keypoints_3d, person_params
+from fit_helpers import BODY_JOINTS, FRONT_POSE, WALK_POSE, detections, keypoints_3d, person_params
 from mfpm_ros.metrics import pa_mpjpe
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from fit_helpers import (BODY_JOINTS, CAMERA, FRONT_BETAS, FRONT_POSE, WALK_POSE,
-                         angle_diff_deg, assert_all_finite, detections, facing_yaw_deg,
-                         head_yaw_deg, keypoints_3d, person_params)
+                         angle_diff_deg, assert_all_finite, detections, head_yaw_deg,
+                         keypoints_3d, person_params)
 from mfpm_ros.body_model import ModelFileError, load_body_model
 from mfpm_ros.fitting import Camera, FitConfig, Fitter, Tracker, TrackerConfig
 from mfpm_ros.keypoints import LAYOUTS

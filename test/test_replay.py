@@ -85,12 +85,21 @@ def test_output_reads_with_rosbags(demo_replay):
     from rosbags.highlevel import AnyReader
 
     _, out, _ = demo_replay
-    counts = Counter()
+    counts, meshes = Counter(), 0
     with AnyReader([out]) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
         for connection, _, raw in reader.messages():
-            reader.deserialize(raw, connection.msgtype)
             counts[connection.topic] += 1
+            # rosbags decodes a mesh (~74k geometry_msgs/Point) in pure Python: every fourth
+            # mesh is enough to show they decode, every other message is decoded.
+            if b"mesh" in raw:
+                meshes += 1
+                if meshes % 4 != 1:
+                    continue
+            msg = reader.deserialize(raw, connection.msgtype)
+            if connection.topic == "/mfpm/joints":
+                assert len(msg.poses) % 25 == 0
+    assert meshes > 0
     assert types == {"/mfpm/joints": "geometry_msgs/msg/PoseArray",
                      "/mfpm/smpl": "std_msgs/msg/Float32MultiArray",
                      "/mfpm/markers": "visualization_msgs/msg/MarkerArray",

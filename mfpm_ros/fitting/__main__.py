@@ -20,7 +20,8 @@ def _camera(c):
 
 
 def bench(threads: int = 2, repeats: int = 20, people: int = 1, action: str = "Walking",
-          model_path: str | None = None, seed: int = 3) -> dict:
+          model_path: str | None = None, seed: int = 3, config_changes: dict | None = None
+          ) -> dict:
     from .. import synth
     from ..body_model import load_body_model
     from ..metrics import pa_mpjpe
@@ -30,7 +31,7 @@ def bench(threads: int = 2, repeats: int = 20, people: int = 1, action: str = "W
 
     torch.set_num_threads(threads)
     model = load_body_model(model_path)
-    fitter = Fitter(model, FitConfig())
+    fitter = Fitter(model, FitConfig(**(config_changes or {})))
     seq = synth.make_sequence(action, people=people, seconds=(repeats + 1) / 30.0 + 0.1,
                               rate_hz=30.0, seed=seed)
     camera = _camera(seq.fit_camera)
@@ -54,15 +55,19 @@ def bench(threads: int = 2, repeats: int = 20, people: int = 1, action: str = "W
             continue
         warm_ms.append(elapsed)
         warm_iters.append(results[0].iterations)
-        fallbacks += sum("torso" in r.iterations for r in results)
+        fallbacks += sum("torso" in r.iterations or "cold_torso" in r.iterations
+                         for r in results)
         warm_err += [pa_mpjpe(r.joints3d, j) for r, j in zip(results, frame.joints3d) if r.fitted]
 
     def stages(rows):
+        """Median iterations per stage over the fits that ran the stage."""
         keys = sorted({k for r in rows for k in r})
-        return {k: float(np.median([r.get(k, 0) for r in rows])) for k in keys}
+        return {k: float(np.median([r[k] for r in rows if k in r])) for k in keys
+                if sum(k in r for r in rows) * 2 >= len(rows)}
 
     return {
-        "threads": threads, "people": people, "frames": len(cold_ms), "action": action,
+        "threads": threads, "fit_threads": fitter.config.threads,
+        "optimizer": fitter.config.optimizer, "people": people, "frames": len(cold_ms), "action": action,
         "cold_p50_ms": float(np.percentile(cold_ms, 50)), "cold_p95_ms": float(np.percentile(cold_ms, 95)),
         "warm_p50_ms": float(np.percentile(warm_ms, 50)), "warm_p95_ms": float(np.percentile(warm_ms, 95)),
         "cold_iterations": stages(cold_iters), "warm_iterations": stages(warm_iters),
@@ -80,13 +85,23 @@ def main(argv=None) -> int:
     parser.add_argument("--people", type=int, default=1)
     parser.add_argument("--action", default="Walking")
     parser.add_argument("--model", default=None, help="body model file (default: open model)")
+    parser.add_argument("--fit-threads", type=int, default=None,
+                        help="FitConfig.threads (default 1; 0 = use the process's setting)")
+    parser.add_argument("--optimizer", choices=("lm", "lbfgs", "adam"), default=None)
     args = parser.parse_args(argv)
     if not args.bench:
         parser.print_help()
         return 0
-    r = bench(args.threads, args.repeats, args.people, args.action, args.model)
+    changes = {}
+    if args.fit_threads is not None:
+        changes["threads"] = args.fit_threads or None
+    if args.optimizer:
+        changes["optimizer"] = args.optimizer
+    r = bench(args.threads, args.repeats, args.people, args.action, args.model,
+              config_changes=changes)
     print(f"MFPM fitter, {r['people']} person(s), {r['action']}, torch {torch.__version__}, "
-          f"{r['threads']} thread(s), {r['frames']} frames")
+          f"{r['threads']} torch thread(s) (fit: {r['fit_threads'] or r['threads']}), "
+          f"optimizer {r['optimizer']}, {r['frames']} frames")
     print(f"cold: p50 {r['cold_p50_ms']:.1f} ms  p95 {r['cold_p95_ms']:.1f} ms  "
           f"iterations {r['cold_iterations']}  PA-MPJPE {r['cold_pa_mpjpe_mm']:.1f} mm")
     print(f"warm: p50 {r['warm_p50_ms']:.1f} ms  p95 {r['warm_p95_ms']:.1f} ms  "

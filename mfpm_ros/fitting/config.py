@@ -40,7 +40,10 @@ class FitConfig:
     # is small, fit both fully and keep the lower total energy [SMPLify fit_3d.py
     # `try_both_orient`].
     smplify_flip_test: bool = False
-    optimizer: str = "lm"               # 'lm' (Levenberg-Marquardt) | 'lbfgs' | 'adam' [measured]
+    # 'lm' (Levenberg-Marquardt, solver.py) | 'lbfgs' (strong Wolfe) | 'adam' [measured on 88
+    # noisy synthetic frames: LM 79 mm PA-MPJPE in ~0.1 s per person; L-BFGS with 3x the
+    # iteration budget 95 mm in about twice the time]
+    optimizer: str = "lm"
     # torch intra-op threads during a fit (set, then restored; None leaves torch's setting).
     # Every op here is tiny, so threads only add synchronisation: on the 2-core machine with
     # other work running, a cold fit took 1.8 s with 2 threads against 0.17 s with 1, and about
@@ -48,10 +51,10 @@ class FitConfig:
     threads: int | None = 1
 
     # --- scale --------------------------------------------------------------------------------
-    reference_height_px: float = 224.0  # [SMPLify/SPIN] see module docstring
+    # [SMPLify/SPIN] see module docstring; 500, 1000 and 2000 (data relatively stronger) were
+    # no better on noisy synthetic frames and worse on the noise-free front view [measured]
+    reference_height_px: float = 224.0
     sigma_px: float = 100.0             # [paper] eq. 4, Geman-McClure sigma, reference pixels
-    default_focal_factor: float = 1.0   # focal = factor * image diagonal when no intrinsics are
-                                        # known (CLIFF, Li et al. ECCV 2022: a ~55 deg diagonal FOV)
 
     # --- keypoint validity --------------------------------------------------------------------
     # Points at or below this confidence are ignored. OpenPose's own display threshold
@@ -119,13 +122,16 @@ class FitConfig:
     # on the noisy synthetic frames, noise-free fits unchanged [measured]. 0 = quadratic.
     neutral_robust: float = 1.0
     neutral_sigma_rad: float = 1.0
-    # Range limits (anatomical ranges, see priors.py) act with this constant residual weight per
-    # radian of violation, not annealed: they are limits, not a preference [measured].
+    # Range limits (anatomical ranges, see priors.py): with LM they are hard bounds (every
+    # iterate is projected into the box, see solver.py); for L-BFGS/Adam a penalty with this
+    # constant residual weight per radian of violation, not annealed: limits, not a preference.
     range_weight: float = 300.0
 
     # --- stage 4: head ----------------------------------------------------------------------------
     head_weight: float = 1.0            # [paper] gamma_j = head_weight * confidence_j (eq. 5)
-    head_iterations: int = 6            # [measured]
+    head_iterations: int = 6            # [measured] neck + head only
+    # then this many iterations of everything with E_B + E_H (0 = neck and head only)
+    head_refine_iterations: int = 3
 
     # --- LM details ---------------------------------------------------------------------------------
     lm_initial_damping: float = 1e-3    # Marquardt's lambda on diag(J^T J) [measured]

@@ -41,7 +41,24 @@ HEAD_JOINTS = ("neck", "head")
 
 @dataclass
 class FitResult:
-    """One person's fit (see CONTRACTS.md). Arrays are float64; all finite."""
+    """One person's fit (see CONTRACTS.md). Arrays are float64; all finite (zeros and identity
+    rotations when not fitted).
+
+    ``energy`` (final values; image terms in reference px^2, see config.py): ``joints`` (E_B),
+    ``head`` (E_H, reported also when the head stage is off), ``orientation`` (E_o, reference
+    px), ``pose_prior``, ``range`` (L-BFGS/Adam only: LM keeps the ranges as hard bounds),
+    ``angle_prior``, ``shape_prior``, ``interpenetration``, ``temporal`` (warm fits), ``total``
+    (the sum of the minimised terms), ``mean_reproj_px`` (confidence-weighted mean error of the
+    E_B keypoints, image px), ``joints_per_point`` (E_B / sum of confidences),
+    ``reference_per_point`` (that of the track's last cold fit), and for a person fitted in two
+    orientations the rejected one's score: ``orientation_other`` (its E_o, MFPM's test) or
+    ``total_other`` (its total energy).
+    ``timing_ms``: ``torso``, ``orientation``, ``body``, ``head`` (cold), ``warm``, ``total``
+    (wall time of the batched stage / of the whole ``fit`` call).
+    ``iterations``: LM iterations per stage (``torso``, ``body`` summed over the annealing
+    steps, ``head``, ``warm``), ``orientation_candidates`` (1 or 2 orientations fitted); a warm
+    fit kept over a cold refit lists the refit's as ``cold_<stage>``.
+    """
     fitted: bool
     reason: str                      # '' when fitted
     betas: np.ndarray                # (10,)
@@ -346,9 +363,7 @@ class Fitter:
         targets = all_targets.select(own)
         params = torch.as_tensor(p)
         timing = {"torso": 0.0, "orientation": 0.0, "body": 0.0, "head": 0.0}
-        iters = {}
-        # stage 1
-        t1 = time.perf_counter()
+        # stage 1 (timed from the closed-form start)
         params, used = S.torso_stage(self, info, camera, targets,
                                      params, torch.as_tensor(depth[owner]), cfg)
         timing["torso"] = (time.perf_counter() - t0) * 1e3
@@ -357,17 +372,17 @@ class Fitter:
         decide_at = min(max(cfg.flip_test_after_steps, 0), steps)
         rows = {"params": params, "body": torch.zeros(len(owner), dtype=torch.long),
                 "torso": used, "damping": None}
-        alt_energy = [math.nan] * n
+        alt_energy: list[tuple[str, float] | None] = [None] * n   # the rejected candidate's score
         pending_e_o = {b for b in range(n) if alt[b] and by_e_o[b]}
         pending_total = {b for b in range(n) if alt[b] and not by_e_o[b]}
 
-        def decide(persons: set, score: torch.Tensor) -> None:
+        def decide(persons: set, score: torch.Tensor, kind: str) -> None:
             """Keep each of ``persons``' best-scoring row; undecided rows stay."""
             nonlocal owner, targets
             keep = S.choose_orientation(owner, score, n)
             for b in persons:
                 other = [c for c in range(len(owner)) if owner[c] == b and c != keep[b]]
-                alt_energy[b] = float(score[other[0]])
+                alt_energy[b] = (kind, float(score[other[0]]))
             order = [keep[b] if b in persons else b for b in range(n)]
             order += [c for c in range(n, len(owner)) if owner[c] not in persons]
             index = torch.as_tensor(order)
@@ -386,7 +401,7 @@ class Fitter:
                     # no wrist or ankle seen: E_o cannot tell; the fit's E_B decides instead
                     score = torch.where(no_ends, self._energy(info, camera, targets, rows["params"],
                                                               min(step, steps - 1), "joints"), score)
-                decide(pending_e_o, score)
+                decide(pending_e_o, score, "orientation_other")
                 pending_e_o = set()
                 timing["orientation"] += (time.perf_counter() - t2) * 1e3
             if step == steps:
@@ -399,18 +414,16 @@ class Fitter:
         if pending_total:
             # both signs / both orientations fully fitted: the lower total energy is kept
             t2 = time.perf_counter()
-            decide(pending_total, self._energy(info, camera, targets, rows["params"], steps - 1))
+            decide(pending_total, self._energy(info, camera, targets, rows["params"], steps - 1),
+                   "total_other")
             timing["orientation"] += (time.perf_counter() - t2) * 1e3
         params = rows["params"]
-        iter_rows = {"torso": rows["torso"], "body": rows["body"]}
+        iters = {"torso": rows["torso"], "body": rows["body"]}
         # stage 4
         if cfg.use_head_term and len(info.head_rows_t) and len(info.head_free):
             t2 = time.perf_counter()
-            params, used = S.head_stage(self, info, camera, targets, params, cfg)
-            iter_rows["head"] = used
+            params, iters["head"] = S.head_stage(self, info, camera, targets, params, cfg)
             timing["head"] = (time.perf_counter() - t2) * 1e3
-        for key, value in iter_rows.items():
-            iters[key] = value
         flipped = [bool(alt[b]) for b in range(n)]
         self._finish(people, params, targets, info, camera, results, with_vertices, timing,
                      iters, extra={"orientation_candidates": flipped, "alt": alt_energy},
@@ -461,19 +474,22 @@ class Fitter:
         if temporal is not None:
             terms.temporal_target = torch.as_tensor(np.stack([r.params() for r in temporal]))
             terms.temporal_weights = S.temporal_weights(cfg)
-        objective = Objective(self, info, camera, targets, params, torch.zeros(0, dtype=torch.long),
-                              terms)
-        energies = objective.energies(params[:, :0])
+        b = params
+        out = self.forward(b[:, BETAS], b[:, ORIENT], b[:, POSE], b[:, TRANSL])   # shared below
+        none = torch.zeros(0, dtype=torch.long)
+        energies = Objective(self, info, camera, targets, params, none, terms).energies(
+            params[:, :0], out)
         if not head and len(info.head_rows_t):
             energies["head"] = Objective(
-                self, info, camera, targets, params, torch.zeros(0, dtype=torch.long),
+                self, info, camera, targets, params, none,
                 S.Terms(head_rows=info.head_rows_t, head_weight=cfg.head_weight)
-            ).energies(params[:, :0])["head"]
-        energies["orientation"] = S.orientation_energy(self, info, camera, targets, params)
-        b = params
-        out = self.forward(b[:, BETAS], b[:, ORIENT], b[:, POSE], b[:, TRANSL])
+            ).energies(params[:, :0], out)["head"]
         points = torch.cat([out.joints, out.landmarks], 1)
         layout_uv = camera.project(info.regressor @ points)                     # (B,K,2)
+        ends = info.end_rows_t
+        energies["orientation"] = E.orientation_energy(
+            layout_uv[:, ends], targets.target[:, ends], targets.weight[:, ends],
+            cfg.reference_height_px / float(camera.height))
         rows = info.body_rows_t
         px_err = E.mean_pixel_error(layout_uv[:, rows], targets.target[:, rows],
                                     targets.weight[:, rows])
@@ -501,8 +517,10 @@ class Fitter:
                 reference = temporal[k].energy.get("reference_per_point")
             energy["reference_per_point"] = float(reference) if reference is not None and \
                 math.isfinite(reference) else energy["joints_per_point"]
-            if extra is not None and math.isfinite(extra["alt"][k]):
-                energy["orientation_other"] = float(extra["alt"][k])
+            if extra is not None and extra["alt"][k] is not None:
+                kind, value = extra["alt"][k]
+                if math.isfinite(value):
+                    energy[kind] = value
             its = {name: int(v[k]) for name, v in iters.items()}
             if extra is not None:
                 its["orientation_candidates"] = 2 if extra["orientation_candidates"][k] else 1

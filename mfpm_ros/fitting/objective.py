@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 from torch import Tensor
 
@@ -117,8 +116,9 @@ class Objective:
     def _slots(self, rows: Tensor) -> Tensor:
         return torch.as_tensor([self._slot[int(r)] for r in rows.tolist()], dtype=torch.long)
 
-    def blocks(self, p: Tensor, idx: Tensor | None) -> dict[str, Tensor]:
-        """Full parameters p (S, B, 85) -> named residual blocks (S, B, m)."""
+    def blocks(self, p: Tensor, idx: Tensor | None, fwd=None) -> dict[str, Tensor]:
+        """Full parameters p (S, B, 85) -> named residual blocks (S, B, m). ``fwd``: the
+        forward output of p (S*B rows) when the caller already has it."""
         t, f, cfg = self.terms, self.f, self.f.config
         S, B = p.shape[:2]
         flat = p.reshape(S * B, NUM_PARAMS)
@@ -126,7 +126,8 @@ class Objective:
         out: dict[str, Tensor] = {}
         joints = None
         if len(self.rows) or t.interpenetration_weight > 0:
-            fwd = f.forward(flat[:, BETAS], flat[:, ORIENT], flat[:, POSE], flat[:, TRANSL])
+            if fwd is None:
+                fwd = f.forward(flat[:, BETAS], flat[:, ORIENT], flat[:, POSE], flat[:, TRANSL])
             joints = fwd.joints
             if len(self.rows):
                 points = torch.cat([fwd.joints, fwd.landmarks], 1) if self.needs_landmarks \
@@ -151,7 +152,8 @@ class Objective:
             else:
                 out["pose_prior"] = Pr.neutral_residuals(pose, f.neutral_pose, t.pose_weight,
                                                          f.neutral_sigma(cfg), cfg.neutral_robust)
-        if t.range_weight > 0 and f.gmm is None:
+        if t.range_weight > 0 and f.gmm is None and cfg.optimizer != "lm":
+            # (with LM the ranges are box bounds of the solver; this penalty would be 0)
             out["range"] = Pr.range_residuals(pose, f.range_lo, f.range_hi, t.range_weight)
         if t.angle_weight > 0:
             out["angle_prior"] = Pr.angle_prior_residuals(pose, t.angle_weight)
@@ -170,11 +172,7 @@ class Objective:
         blocks = self.blocks(self.params(x, idx), idx)
         return torch.cat(list(blocks.values()), dim=-1)
 
-    def energies(self, x: Tensor) -> dict[str, Tensor]:
+    def energies(self, x: Tensor, fwd=None) -> dict[str, Tensor]:
         """Free entries x (B, n) -> energy per block (B,)."""
-        blocks = self.blocks(self.params(x.unsqueeze(0)), None)
+        blocks = self.blocks(self.params(x.unsqueeze(0)), None, fwd)
         return {name: E.squared_norm(r)[0] for name, r in blocks.items()}
-
-
-def as_tensor(a, dtype=torch.float64) -> Tensor:
-    return torch.as_tensor(np.asarray(a), dtype=dtype)

@@ -81,7 +81,7 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
     nu = torch.full((batch,), REJECT_FACTOR, dtype=x.dtype)
     active = ~bad                      # a person whose start is not finite is not moved
     limit = None if max_step is None else max_step.to(x.dtype).view(1, -1)
-    for _ in range(iterations):
+    for iteration in range(iterations):
         idx = active.nonzero().squeeze(1)
         if idx.numel() == 0:
             break
@@ -108,7 +108,12 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
         if lo is not None:
             x_try = torch.maximum(torch.minimum(x_try, hi), lo)
             delta = x_try - xa
-        r_try, jac_try = _residuals_and_jacobian(fun, x_try, sel)
+        if iteration == iterations - 1:
+            # the last trial needs no Jacobian: nothing will step from it
+            r_try = fun(x_try.unsqueeze(0), sel)[0]
+            jac_try = ja
+        else:
+            r_try, jac_try = _residuals_and_jacobian(fun, x_try, sel)
         cost_try = (r_try * r_try).sum(-1)
         old = cost[idx]
         ok = torch.isfinite(cost_try) & (cost_try < old) & torch.isfinite(jac_try).all(-1).all(-1)

@@ -3,10 +3,12 @@
 1. :func:`torso_init` + :func:`torso_stage`: depth from the torso's size, orientation in closed
    form from the torso's 2D shape, then global orientation and translation fitted on the four
    torso joints.
-2. :func:`side_on`, :func:`flip_candidates`, :func:`choose_orientation`: for a side-on body
-   (shoulder and hip widths small against the torso height) the body turned 180 degrees about
-   its own vertical axis is fitted alongside; the candidate with the lower E_o (wrists, ankles)
-   is kept.
+2. :func:`turned_about_vertical`, :func:`orientation_energy`, :func:`choose_orientation`: for
+   a side-on body (``TorsoInit.side_on``: shoulder and hip widths small against the torso
+   height) the body turned 180 degrees about its own vertical axis is fitted alongside (the
+   two share the batch); the candidate with the lower E_o (wrists, ankles) is kept. The
+   orchestration (which people get a second candidate, when it is decided) is in
+   ``Fitter._fit_cold``.
 3. :func:`body_stage`: E_B + lambda E_p with SMPLify's annealed weights.
 4. :func:`head_stage`: E_H over the five head points, moving the neck and head joints.
 
@@ -233,6 +235,16 @@ def head_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, conf
     x, _, used, _ = solve(objective, params[:, info.head_free], config.head_iterations, config)
     out = params.clone()
     out[:, info.head_free] = x
+    if config.head_refine_iterations > 0:
+        # then the whole body with E_B + E_H together, briefly: the head points also inform
+        # the neck, shoulders and the body's turn (the paper's Table 2: the head term lowers the
+        # error of the whole body, not just of the head)
+        free = torch.unique(torch.cat([info.body_free, info.head_free]))
+        objective = Objective(fitter, info, camera, targets, out, free,
+                              final_terms(info, config, head=True))
+        x, _, more, _ = solve(objective, out[:, free], config.head_refine_iterations, config)
+        out[:, free] = x
+        used = used + more
     return out, used
 
 
