@@ -622,6 +622,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--methods", default=None, help=f"comma-separated subset of {','.join(METHODS)}")
     p.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     p.add_argument("--markdown", metavar="PATH", help="also write the tables to this file")
+    p.add_argument("--verbose", action="store_true",
+                   help="one line per action on stderr (for runs without a terminal)")
     return p.parse_args(argv)
 
 
@@ -681,6 +683,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             r = run_methods(clips, fitters, tracker_factory, methods, progress=bar)
             spent["generate"] += t1 - t0
             spent["fit"] += time.perf_counter() - t1
+            if args.verbose:
+                print(f"mfpm_bench: {s} {a}: {time.perf_counter() - t0:.1f} s "
+                      f"(total {time.perf_counter() - t_start:.0f} s)", file=sys.stderr, flush=True)
             for m in methods:
                 runs[m].records += r[m].records
                 runs[m].cold_ms += r[m].cold_ms

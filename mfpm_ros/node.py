@@ -68,6 +68,7 @@ MARKER_DEPTH = 10
 # from exhausting memory (about 100 MB of keypoint messages), beyond it the oldest are dropped
 # and counted like any other drop.
 NONE_POLICY_LIMIT = 100_000
+DRAIN_MAX = 1000            # most extra messages one subscription callback takes at once
 WARN_EVERY_S = 2.0          # rate limit of the per-message warnings
 DIAGNOSTICS_PERIOD_S = 1.0
 WORKER_POLL_S = 0.05        # the worker's longest sleep: bounds how late a shutdown is noticed
@@ -305,7 +306,7 @@ class MfpmNode(Node):
         self._smpl_pub = self.create_publisher(Float32MultiArray, "~/smpl", OUTPUT_DEPTH)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_DEPTH)
 
-        if self.get_parameter("input_qos").value == "reliable":
+        if self.get_parameter("input_qos").value == "reliable" and not os.environ.get("MFPM_EXP_KL"):
             # KEEP_ALL: DDS itself never discards a frame we have not taken yet (a reliable
             # writer gets back-pressure instead), so drop_policy none loses nothing even when a
             # burst outruns the executor; which frames to skip is FrameQueue's decision alone.
@@ -314,17 +315,15 @@ class MfpmNode(Node):
                                    reliability=ReliabilityPolicy.RELIABLE)
         else:
             input_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=INPUT_DEPTH,
-                                   reliability=ReliabilityPolicy.BEST_EFFORT)
-        self.create_subscription(message_class(settings.input_type), "keypoints",
-                                 self._on_keypoints, input_qos)
+                                   reliability=ReliabilityPolicy.BEST_EFFORT if not os.environ.get("MFPM_EXP_KL") else ReliabilityPolicy.RELIABLE)
+        self._keypoints_subscription = self.create_subscription(
+            message_class(settings.input_type), "keypoints", self._on_keypoints, input_qos)
         # Best effort matches both reliable and best-effort CameraInfo publishers; intrinsics
         # repeat with every image, so a lost one costs nothing.
         self.create_subscription(CameraInfo, "camera_info", self._on_camera_info,
                                  qos_profile_sensor_data)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._on_diagnostics_timer)
 
-        if os.environ.get("MFPM_EXP_SWITCH"):
-            sys.setswitchinterval(float(os.environ["MFPM_EXP_SWITCH"]))
         self._worker = threading.Thread(target=self._work, name="mfpm_worker", daemon=True)
         self._worker.start()
 
@@ -382,6 +381,18 @@ class MfpmNode(Node):
     def _on_keypoints(self, msg) -> None:
         # Inputs without a header are stamped on receipt, with the node's clock (sim time too).
         self._queue.put((msg, self.get_clock().now().nanoseconds))
+        # Take whatever else is already waiting in the subscription, now. The executor spends
+        # a whole wait-set round per message, and while the worker fits it waits for the GIL at
+        # every turn, so one message per round can fall behind a fast publisher and leave the
+        # frames old; a burst taken at once costs one round, and drop_policy latest then really
+        # keeps the newest.
+        subscription = self._keypoints_subscription
+        for _ in range(DRAIN_MAX):
+            with subscription.handle:
+                taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+            if taken is None:
+                break
+            self._queue.put((taken[0], self.get_clock().now().nanoseconds))
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
         with self._lock:

@@ -102,7 +102,7 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
            copy_input: bool = False, progress: bool = False) -> ReplaySummary:
     """Replays `bag_path` into `output`. Raises BagError for the input bag, ValueError for a
     bad option, ModelFileError for a bad model; nothing is left at `output` then."""
-    from msg_adapters.inputs import INPUT_TYPES, AdapterError
+    from msg_adapters.inputs import INPUT_TYPES, AdapterError, message_type_name
 
     if Path(output).resolve() == Path(bag_path).resolve():
         raise ValueError(f"output {output} is the input bag; choose another file")
@@ -121,6 +121,10 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
                              f"({', '.join(INPUT_TYPES)})")
     elif input_type not in INPUT_TYPES:
         raise ValueError(f"--input-type {input_type} is not one of {', '.join(INPUT_TYPES)}")
+    elif type_name and normalize_type_name(type_name) != message_type_name(input_type):
+        # Every message would be rejected: say so once, up front.
+        raise ValueError(f"--input-type {input_type} reads {message_type_name(input_type)}, but "
+                         f"{input_topic} in {bag_path} is {type_name}")
 
     # Imported only now: torch and the model load take seconds, a bad bag is refused at once.
     from mfpm_ros.pipeline import Pipeline, PipelineSettings
@@ -165,19 +169,21 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
             summary.failures += len(out.results) - fitted
             summary.fit_ms.append(out.fit_ms)
             # Joints first, as the node publishes them (ties in log time keep file order).
-            writer.write(OUTPUT_TOPICS["joints"][0], out.joints, m.log_time_ns, OUTPUT_TOPICS["joints"][1])
-            writer.write(OUTPUT_TOPICS["smpl"][0], out.smpl, m.log_time_ns, OUTPUT_TOPICS["smpl"][1])
-            writer.write(OUTPUT_TOPICS["markers"][0], out.markers, m.log_time_ns, OUTPUT_TOPICS["markers"][1])
+            for kind, msg in (("joints", out.joints), ("smpl", out.smpl), ("markers", out.markers)):
+                _write(writer, kind, msg, m.log_time_ns)
             if last_diagnostics_ns is None or m.log_time_ns - last_diagnostics_ns >= DIAGNOSTICS_PERIOD_NS:
-                writer.write(OUTPUT_TOPICS["diagnostics"][0], pipeline.diagnostics(m.log_time_ns),
-                             m.log_time_ns, OUTPUT_TOPICS["diagnostics"][1])
+                _write(writer, "diagnostics", pipeline.diagnostics(m.log_time_ns), m.log_time_ns)
                 last_diagnostics_ns = m.log_time_ns
         if summary.frames:
-            writer.write(OUTPUT_TOPICS["diagnostics"][0], pipeline.diagnostics(log_ns), log_ns,
-                         OUTPUT_TOPICS["diagnostics"][1])
+            _write(writer, "diagnostics", pipeline.diagnostics(log_ns), log_ns)
     bar.close()
     summary.wall_s = time.perf_counter() - started
     return summary
+
+
+def _write(writer: BagWriter, kind: str, msg, log_time_ns: int) -> None:
+    topic, type_name = OUTPUT_TOPICS[kind]
+    writer.write(topic, msg, log_time_ns, type_name)
 
 
 class _NoBar:

@@ -166,6 +166,8 @@ def test_replay_names_the_topics_a_bag_has(small_bag, tmp_path):
     assert "/keypoints (std_msgs/msg/Float32MultiArray)" in done.stderr
     done = _run("mfpm_ros.replay", str(small_bag), "-o", str(out), "--camera-info-topic", "/cam")
     _assert_one_clear_line(done, "mfpm_replay", small_bag, "/cam")
+    done = _run("mfpm_ros.replay", str(small_bag), "-o", str(out), "--input-type", "yolo")
+    _assert_one_clear_line(done, "mfpm_replay", small_bag, "yolo_msgs/msg/DetectionArray")
     assert list(tmp_path.iterdir()) == []
 
 

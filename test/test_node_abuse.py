@@ -106,43 +106,39 @@ def test_10000_malformed_among_100_good_at_high_rate(nodes):
     assert 1 <= warnings <= 3 + elapsed_s / 2.0 + 120 / 2.0
 
 
-def test_overload_5x_with_drop_policy_latest(nodes):
+def test_overload_5x_with_drop_policy_latest(nodes, ros):
     """Input at 5x the fit rate: outputs stay current (newest output younger than two fit
     periods), drops are counted, the node's memory does not grow."""
+    from geometry_msgs.msg import PoseArray
+    from rclpy.serialization import deserialize_message
+
     node = nodes["overload"]
+    # Arrival times are taken in the subscription callback itself (raw, nothing decoded), so
+    # this process's own load does not count as the node's lateness.
+    arrivals: list[tuple[float, bytes]] = []
+    ros.node.create_subscription(PoseArray, f"{node.fqn}/joints",
+                                 lambda raw: arrivals.append((time.monotonic(), raw)), 1000, raw=True)
     # Warm up at a gentle rate, then measure the fit period the node itself reports.
-    warm = _pose_frames(20, START_NS)
     node.clear()
+    warm = _pose_frames(20, START_NS)
     for msg in warm:
         node.publish(msg)
         time.sleep(0.1)
-    node.wait_outputs(1)
+    wait_until(lambda: node.joints and node.joints[-1].header == warm[-1].header, 60,
+               "the warm-up's last frame")
     values = node.wait_diagnostics(lambda v: float(v["fit_latency_mean_ms"]) > 0)
     fit_period_s = float(values["fit_latency_mean_ms"]) / 1000.0
+    # Quiet now (the last frame is out): the next report holds every count so far.
     time.sleep(1.5)
-    before = node.wait_diagnostics(lambda v: int(v["frames_in"]) >= 1)
+    before = node.wait_diagnostics(lambda v: int(v["frames_in"]) + int(v["dropped"]) >= 21)
     rss_start_mb = process_rss_mb(node.process.pid)
 
     period_s = fit_period_s / 5.0
-    count = max(150, int(8.0 / period_s))          # at least 8 s of overload
-    count = min(count, 3000)
+    count = min(3000, max(150, int(8.0 / period_s)))         # about 8 s of overload
     frames = _pose_frames(count, START_NS + 100_000_000_000, period_ns=int(period_s * 1e9))
     published_at: dict[int, float] = {}
-    arrivals: list[tuple[float, int]] = []          # (arrival time, output stamp)
-    seen = 0
-
-    def watch():
-        nonlocal seen
-        while len(arrivals) < count and not done.is_set():
-            while seen < len(node.joints):
-                arrivals.append((time.monotonic(), stamp_ns(node.joints[seen].header)))
-                seen += 1
-            time.sleep(0.001)
-
+    arrivals.clear()
     node.clear()
-    done = threading.Event()
-    watcher = threading.Thread(target=watch, daemon=True)
-    watcher.start()
     started = time.monotonic()
     for i, msg in enumerate(frames):
         published_at[stamp_ns(msg.header)] = time.monotonic()
@@ -151,27 +147,28 @@ def test_overload_5x_with_drop_policy_latest(nodes):
         if delay > 0:
             time.sleep(delay)
     last_stamp = stamp_ns(frames[-1].header)
-    wait_until(lambda: arrivals and arrivals[-1][1] == last_stamp, 60, "the newest frame's output")
-    done.set()
-    watcher.join(2)
+    wait_until(lambda: node.joints and stamp_ns(node.joints[-1].header) == last_stamp, 60,
+               "the newest frame's output")
     rss_end_mb = process_rss_mb(node.process.pid)
+    received = [(t, stamp_ns(deserialize_message(raw, PoseArray).header)) for t, raw in list(arrivals)]
+    received = [(t, s) for t, s in received if s in published_at]
 
     # Age of each output when it arrived = arrival - publish time of its input. Under latest a
     # frame waits at most one fit, then is fitted: under two fit periods (plus DDS transit).
-    ages = [t - published_at[s] for t, s in arrivals]
+    ages = [t - published_at[s] for t, s in received]
     reported = node.wait_diagnostics(lambda v: int(v["frames_in"]) > int(before["frames_in"]))
     fit_p95_s = float(reported["fit_latency_p95_ms"]) / 1000.0
     bound_s = 2.0 * max(fit_period_s, fit_p95_s) + 0.02
     assert statistics.median(ages) < bound_s, (statistics.median(ages), bound_s)
     # ...and it does not drift: the last quarter is as current as the first.
     quarter = max(1, len(ages) // 4)
-    assert statistics.median(ages[-quarter:]) < bound_s
-    assert len(arrivals) < count                     # it could not fit them all...
+    assert statistics.median(ages[-quarter:]) < bound_s, ages
+    assert len(received) < count                     # it could not fit them all...
     after = node.wait_diagnostics(
-        lambda v: int(v["frames_in"]) - int(before["frames_in"]) == len(arrivals)
+        lambda v: int(v["frames_in"]) - int(before["frames_in"]) == len(received)
         and int(v["frames_in"]) + int(v["dropped"]) - int(before["frames_in"]) - int(before["dropped"]) == count,
         what="diagnostics: frames fitted + dropped = frames sent")
-    assert int(after["dropped"]) - int(before["dropped"]) == count - len(arrivals)   # ...it said so
+    assert int(after["dropped"]) - int(before["dropped"]) == count - len(received)   # ...it said so
     # No queue can grow with drop_policy latest; allocator noise stays far below this.
     assert rss_end_mb - rss_start_mb < 100.0, (rss_start_mb, rss_end_mb)
 

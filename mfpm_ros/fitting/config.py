@@ -5,8 +5,10 @@ Each default says where it comes from:
             Point Matching", Laser & Optoelectronics Progress 59(16), 2022 (../shared/seed/).
   [SMPLify] Bogo et al., "Keep it SMPL", ECCV 2016, and its public fit_3d.py; the same numbers
             are reused by SPIN's PyTorch re-implementation (Kolotouros et al., ICCV 2019).
-  [measured] chosen here by measurement on synthetic fits of the default model (see the
-            report in ``python -m mfpm_ros.fitting --bench`` and test/test_fitting.py).
+  [measured] chosen here by measurement on synthetic fits of the default model (88 noisy
+            frames of mfpm_ros.synth, all 11 actions, random views; 30 Hz sequences for the
+            warm-start values; the noise-free cases of test/test_fitting.py).
+  [ours]    a choice made here by reasoning, not tuned; the comment says why.
 
 Units and scale
 ---------------
@@ -44,10 +46,12 @@ class FitConfig:
     # noisy synthetic frames: LM 79 mm PA-MPJPE in ~0.1 s per person; L-BFGS with 3x the
     # iteration budget 95 mm in about twice the time]
     optimizer: str = "lm"
-    # torch intra-op threads during a fit (set, then restored; None leaves torch's setting).
-    # Every op here is tiny, so threads only add synchronisation: on the 2-core machine with
-    # other work running, a cold fit took 1.8 s with 2 threads against 0.17 s with 1, and about
-    # the same when it was idle [measured]. One thread also leaves a core to DDS and the node.
+    # torch intra-op threads (torch.set_num_threads, a process-wide setting) that Fitter.fit
+    # sets when it differs, and leaves set; None leaves torch's setting alone. Every op here is
+    # tiny, so more threads only add synchronisation, and idle OpenMP workers spinning between
+    # fits compete with the fit itself on a 2-core machine: one person, 2 cores with other work
+    # running, cold/warm p50: 1 thread 88/19 ms; 2 threads 750/88 ms; switching to 1 for each
+    # fit and back to 2 after it 280/37 ms [measured]. One thread also leaves a core to DDS.
     threads: int | None = 1
 
     # --- scale --------------------------------------------------------------------------------
@@ -61,21 +65,22 @@ class FitConfig:
     # (--render_threshold) is 0.05; a detector's "not found" is 0.
     min_confidence: float = 0.05
     min_torso_points: int = 3           # of the 4 torso points (shoulders, hips), with at least
-                                        # one shoulder and one hip [measured: 3 points fix the
-                                        # 6-DOF torso pose; 2 leave it underdetermined]
-    min_torso_px: float = 1.0           # 2D torso height below this (px) is degenerate
+                                        # one shoulder and one hip [ours: 3 points fix the 6-DOF
+                                        # torso pose with the depth prior; 2 leave it free]
+    min_torso_px: float = 1.0           # 2D torso height below this (px) is degenerate [ours]
 
     # --- stage 1: torso init ------------------------------------------------------------------
     torso_iterations: int = 8           # [measured] LM converges in 3-6 on clean input
     # Depth regulariser towards the similar-triangles estimate f * H_3d / H_2d; SMPLify's camera
     # init uses weight 1e2 on the squared depth difference ("depth_loss_weight" in SPIN). Here it
     # is on the *relative* difference (scale-free), in residual units.
-    torso_depth_weight: float = 10.0    # [SMPLify-like, measured]
+    torso_depth_weight: float = 10.0    # [ours, after SMPLify]: 10 % off costs 1 ref px^2
 
     # --- stage 2: orientation (flip) test -------------------------------------------------------
     # A body is side-on when both the 2D shoulder width and the 2D hip width, divided by the 2D
     # torso height, are below this fraction of the model's frontal width/height ratios: 0.6 is
-    # |cos(yaw)| < 0.6, i.e. within about 53 degrees of a profile view [measured].
+    # |cos(yaw)| < 0.6, i.e. within about 37 degrees of a profile view [ours; the paper gives no
+    # value: a wider band costs only a second candidate in the batch].
     side_on_ratio: float = 0.6
     # The two candidate orientations are both carried through this many body-stage annealing
     # steps before E_o (wrists, ankles) is compared. The paper compares on its HMR-initialised
@@ -129,12 +134,15 @@ class FitConfig:
 
     # --- stage 4: head ----------------------------------------------------------------------------
     head_weight: float = 1.0            # [paper] gamma_j = head_weight * confidence_j (eq. 5)
-    head_iterations: int = 6            # [measured] neck + head only
-    # then this many iterations of everything with E_B + E_H (0 = neck and head only)
+    head_iterations: int = 6            # [ours] neck + head only (6 parameters)
+    # then this many iterations of everything with E_B + E_H (0 = neck and head only) [measured:
+    # PA-MPJPE 79.1 -> 77.1 mm, head direction error 16.7 -> 15.4 deg; the same 3 extra final
+    # iterations without E_H change nothing (80.2 -> 80.1 mm)]
     head_refine_iterations: int = 3
 
     # --- LM details ---------------------------------------------------------------------------------
-    lm_initial_damping: float = 1e-3    # Marquardt's lambda on diag(J^T J) [measured]
+    lm_initial_damping: float = 1e-3    # Marquardt's lambda on diag(J^T J) [ours: the usual
+                                        # start (Nielsen 1999); it adapts per person]
     lm_rel_tol: float = 1e-5            # stop a person when the cost falls by less than this
     # Trust region of one LM step: no rotation component changes by more than this (rad), no
     # beta by more than lm_max_step_beta; the range limits and the interpenetration term are
@@ -156,11 +164,12 @@ class FitConfig:
     temporal_transl_weight: float = 5.0
     # Cold fallback when the warm fit's mean reprojection error exceeds this fraction of the
     # 2D torso height (about 10 cm on an adult) [measured].
-    warm_fallback_rel_error: float = 0.12
+    warm_fallback_rel_error: float = 0.12                                          # [ours]
     # ... or when its joint energy per keypoint exceeds ratio x that of the track's last cold
     # fit + floor (reference px^2): a warm start can slide into a worse basin whose 2D error
-    # is still small; the cold refit is kept only if its energy is clearly lower [measured: on 30 Hz
-    # synthetic sequences the warm fits of a bent-over person drifted to twice the cold energy].
+    # is still small; the cold refit is kept only if its energy is clearly lower [measured: on
+    # 30 Hz synthetic sequences the warm fits of a bent-over person drifted to twice the cold
+    # energy; ratio 1.5 / replace 0.7 gave 65 mm tracked PA-MPJPE against 67.5 without it].
     warm_fallback_energy_ratio: float = 1.5
     warm_fallback_energy_floor: float = 1.0
     warm_replace_ratio: float = 0.7      # cold replaces warm if its energy is below this x warm

@@ -265,14 +265,9 @@ class Fitter:
         shape is not (P, K, 3) with K the layout's size (a caller error, not bad data).
         """
         threads = self.config.threads
-        previous = torch.get_num_threads()
-        if threads is not None and threads > 0 and threads != previous:
-            torch.set_num_threads(threads)
-        try:
-            return self._fit(keypoints, layout, camera, init, with_vertices)
-        finally:
-            if torch.get_num_threads() != previous:
-                torch.set_num_threads(previous)
+        if threads is not None and threads > 0 and torch.get_num_threads() != threads:
+            torch.set_num_threads(threads)     # kept, not restored: see FitConfig.threads
+        return self._fit(keypoints, layout, camera, init, with_vertices)
 
     def _fit(self, keypoints, layout, camera, init, with_vertices) -> list[FitResult]:
         started = time.perf_counter()

@@ -9,8 +9,9 @@
    two share the batch); the candidate with the lower E_o (wrists, ankles) is kept. The
    orchestration (which people get a second candidate, when it is decided) is in
    ``Fitter._fit_cold``.
-3. :func:`body_stage`: E_B + lambda E_p with SMPLify's annealed weights.
-4. :func:`head_stage`: E_H over the five head points, moving the neck and head joints.
+3. :func:`body_step` (one per annealing step): E_B + lambda E_p with SMPLify's weights.
+4. :func:`head_stage`: E_H over the five head points, moving the neck and head joints, then
+   a short refinement of the whole body with E_B + E_H.
 
 All functions work on a batch of people; parameter vectors as in ``objective.py``.
 """
@@ -75,7 +76,8 @@ def torso_init(info, target: np.ndarray, weight: np.ndarray, camera: Camera, con
       (left minus right, across the torso axis): ``cos(yaw) = w_2d / (H_2d * w_3d / H_3d)``.
       The sign of the yaw is not observable from the torso (a body turned +yaw or -yaw
       projects alike under near-orthographic viewing); the plain fit takes +yaw (facing
-      image-right for an upright body seen from the side), and stage 2 tests the other.
+      image-right for an upright body seen from the side). ``Fitter._fit_cold`` fits the
+      other sign alongside for oblique views, and stage 2's 180-degree turn for side-on ones.
 
     The body starts from ``UPRIGHT_FACING_CAMERA`` (180 degrees about x, see camera.py), its
     pose the relaxed neutral pose, its shape the mean.
@@ -225,8 +227,9 @@ def choose_orientation(owner: list[int], score: Tensor, n_people: int) -> list[i
 # --- stage 4 ----------------------------------------------------------------------------------
 
 def head_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, config: FitConfig):
-    """Stage 4: E_H over the head points, moving the neck and head joints only; the final pose
-    prior weight keeps them in range. The rest of the body stays where stage 3 put it."""
+    """Stage 4: E_H over the head points, moving the neck and head joints only (the final pose
+    prior weight keeps them near neutral, the ranges bound them), then
+    ``config.head_refine_iterations`` of everything with E_B + E_H + the final priors."""
     last = len(config.pose_prior_weights) - 1
     w = config.pose_prior_weights[last]
     terms = Terms(head_rows=info.head_rows_t, head_weight=config.head_weight, pose_weight=w,

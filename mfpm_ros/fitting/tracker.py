@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..keypoints import TORSO_POINTS
+from ..keypoints import LAYOUTS, TORSO_POINTS
 from .camera import Camera
 from .config import TrackerConfig
 from .fitter import FitResult, Fitter
@@ -78,7 +78,7 @@ class Tracker:
     # --- association ---------------------------------------------------------------------------
 
     def _torso_height(self, keypoints: np.ndarray, layout: str) -> float:
-        from ..keypoints import LAYOUTS
+        """2D torso height (px) of one detection (K,3), else a third of its extent, >= 1."""
         names = LAYOUTS[layout]
         idx = [names.index(n) for n in TORSO_POINTS]
         pts = keypoints[idx]
