@@ -111,22 +111,22 @@ def _keypoint_frames(bag: Path) -> list[np.ndarray]:
     return [to_frame("float32_multiarray", m.msg).keypoints for m in open_bag(bag).messages(["/keypoints"])]
 
 
-def _meshes(recorded: Path) -> dict[int, list[np.ndarray]]:
-    """Output frame index -> the TRIANGLE_LIST points (3F,3) of each person's mesh marker, for
-    the frames that carry one (the node sends the mesh at mesh_rate_hz)."""
+def _mesh_frames(recorded: Path) -> dict[int, bytes]:
+    """Output frame index -> raw MarkerArray, for the frames that carry a mesh (the node sends
+    it at mesh_rate_hz). A byte search, so no mesh is decoded before it is picked."""
+    return {index: m.raw for index, m in
+            enumerate(open_bag(recorded).messages(["/mfpm/markers"], decode=None))
+            if b"mesh" in m.raw}
+
+
+def _meshes(raw: bytes) -> list[np.ndarray]:
+    """The TRIANGLE_LIST points (3F,3) of each person's mesh marker in one MarkerArray."""
     from rclpy.serialization import deserialize_message
     from visualization_msgs.msg import Marker, MarkerArray
 
-    meshes = {}
-    for index, m in enumerate(open_bag(recorded).messages(["/mfpm/markers"], decode=None)):
-        if b"mesh" not in m.raw:       # cheap test before decoding tens of thousands of points
-            continue
-        msg = deserialize_message(m.raw, MarkerArray)
-        people = [np.array([[p.x, p.y, p.z] for p in marker.points])
-                  for marker in msg.markers if marker.ns == "mesh" and marker.type == Marker.TRIANGLE_LIST]
-        if people:
-            meshes[index] = people
-    return meshes
+    msg = deserialize_message(raw, MarkerArray)
+    return [np.array([[p.x, p.y, p.z] for p in marker.points]) for marker in msg.markers
+            if marker.ns == "mesh" and marker.type == Marker.TRIANGLE_LIST]
 
 
 def draw_sheet(bag: Path, recorded: Path, path: Path) -> None:
@@ -143,10 +143,10 @@ def draw_sheet(bag: Path, recorded: Path, path: Path) -> None:
     keypoints = _keypoint_frames(bag)
     outputs = read_joint_frames(recorded, "/mfpm/joints")
     truth = read_joint_frames(bag, "/ground_truth/joints")
-    meshes = _meshes(recorded)
+    mesh_frames = _mesh_frames(recorded)
     source_index = dict(pair_indices(outputs, truth, pairing(outputs, truth)))
     # Frames spread evenly over the run, each one that carries a mesh.
-    candidates = sorted(meshes)
+    candidates = sorted(mesh_frames)
     if not candidates:
         candidates = list(range(len(outputs)))
     picks = [candidates[int(round(i))] for i in np.linspace(0, len(candidates) - 1, SHEET_FRAMES)]
@@ -159,7 +159,7 @@ def draw_sheet(bag: Path, recorded: Path, path: Path) -> None:
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
-        for person, triangles in enumerate(meshes.get(index, [])):
+        for person, triangles in enumerate(_meshes(mesh_frames[index]) if index in mesh_frames else []):
             z = np.maximum(triangles[:, 2], 1e-3)
             uv = np.stack([fx * triangles[:, 0] / z + cx, fy * triangles[:, 1] / z + cy], 1)
             ax.add_collection(PolyCollection(uv.reshape(-1, 3, 2), facecolor=colours(person),

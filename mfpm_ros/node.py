@@ -306,7 +306,7 @@ class MfpmNode(Node):
         self._smpl_pub = self.create_publisher(Float32MultiArray, "~/smpl", OUTPUT_DEPTH)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_DEPTH)
 
-        if self.get_parameter("input_qos").value == "reliable" and not os.environ.get("MFPM_EXP_KL"):
+        if self.get_parameter("input_qos").value == "reliable":
             # KEEP_ALL: DDS itself never discards a frame we have not taken yet (a reliable
             # writer gets back-pressure instead), so drop_policy none loses nothing even when a
             # burst outruns the executor; which frames to skip is FrameQueue's decision alone.
@@ -315,7 +315,7 @@ class MfpmNode(Node):
                                    reliability=ReliabilityPolicy.RELIABLE)
         else:
             input_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=INPUT_DEPTH,
-                                   reliability=ReliabilityPolicy.BEST_EFFORT if not os.environ.get("MFPM_EXP_KL") else ReliabilityPolicy.RELIABLE)
+                                   reliability=ReliabilityPolicy.BEST_EFFORT)
         self._keypoints_subscription = self.create_subscription(
             message_class(settings.input_type), "keypoints", self._on_keypoints, input_qos)
         # Best effort matches both reliable and best-effort CameraInfo publishers; intrinsics

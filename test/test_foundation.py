@@ -19,7 +19,7 @@ def imported_ros_packages() -> set[str]:
     """Top-level ROS packages that the project's code imports."""
     ros_packages = {"rclpy", "std_msgs", "geometry_msgs", "sensor_msgs", "visualization_msgs",
                     "diagnostic_msgs", "builtin_interfaces", "rosidl_runtime_py", "tf2_ros",
-                    "rcl_interfaces", "launch", "launch_ros", "ament_index_python"}
+                    "rcl_interfaces", "rosgraph_msgs", "launch", "launch_ros", "ament_index_python"}
     found = set()
     sources = [REPO / "mfpm_ros", REPO / "msg_adapters", REPO / "launch"]
     for path in (p for source in sources for p in source.rglob("*.py")):

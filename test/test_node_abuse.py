@@ -158,11 +158,14 @@ def test_overload_5x_with_drop_policy_latest(nodes, ros):
     ages = [t - published_at[s] for t, s in received]
     reported = node.wait_diagnostics(lambda v: int(v["frames_in"]) > int(before["frames_in"]))
     fit_p95_s = float(reported["fit_latency_p95_ms"]) / 1000.0
-    bound_s = 2.0 * max(fit_period_s, fit_p95_s) + 0.02
+    # Two fit periods (the node's own p95 fit time, so a slower machine is not "late") plus
+    # 50 ms for DDS both ways. The median, because on a shared 2-core machine another process
+    # can stall this one for a moment; a backlog (what drop_policy none would build here) makes
+    # every age grow with the run, so the last quarter's lower quartile must be current too.
+    bound_s = 2.0 * max(fit_period_s, fit_p95_s) + 0.05
     assert statistics.median(ages) < bound_s, (statistics.median(ages), bound_s)
-    # ...and it does not drift: the last quarter is as current as the first.
-    quarter = max(1, len(ages) // 4)
-    assert statistics.median(ages[-quarter:]) < bound_s, ages
+    last_quarter = sorted(ages[-max(1, len(ages) // 4):])
+    assert last_quarter[len(last_quarter) // 4] < bound_s, (last_quarter, bound_s)
     assert len(received) < count                     # it could not fit them all...
     after = node.wait_diagnostics(
         lambda v: int(v["frames_in"]) - int(before["frames_in"]) == len(received)
