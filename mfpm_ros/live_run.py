@@ -61,8 +61,9 @@ class DomainLease:
         self._handle.close()
 
 
-def environment(domain_id: int) -> dict[str, str]:
-    env = dict(os.environ)
+def environment(domain_id: int, base: dict[str, str] | None = None) -> dict[str, str]:
+    """`base` (default: this process's environment) on a private, localhost-only domain."""
+    env = dict(os.environ if base is None else base)
     env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONUNBUFFERED="1", RCUTILS_LOGGING_BUFFERED_STREAM="0",
                RCUTILS_COLORIZED_OUTPUT="0")
@@ -73,12 +74,14 @@ def environment(domain_id: int) -> dict[str, str]:
 class Child:
     """One child process, its stdout+stderr in `log_path`."""
 
-    def __init__(self, name: str, command: list[str], env: dict[str, str], log_dir: Path) -> None:
+    def __init__(self, name: str, command: list[str], env: dict[str, str], log_dir: Path,
+                 cwd: Path | None = None) -> None:
         self.name, self.command = name, command
-        self.log_path = log_dir / f"{name}.log"
+        self.log_path = Path(log_dir) / f"{name}.log"
         self._log = open(self.log_path, "wb")
-        self.process = subprocess.Popen(command, env=env, stdout=self._log, stderr=subprocess.STDOUT,
-                                        stdin=subprocess.DEVNULL, start_new_session=True)
+        self.process = subprocess.Popen(command, env=env, cwd=cwd, stdout=self._log,
+                                        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                        start_new_session=True)
 
     @property
     def pid(self) -> int:
@@ -113,9 +116,10 @@ class Child:
             raise LiveRunError(f"{self.name} still running after {timeout_s:.0f} s:\n"
                                f"{self.output()[-3000:]}") from None
 
-    def stop(self, timeout_s: float = 20.0) -> int:
-        """SIGINT (each tool's clean shutdown), then SIGTERM, then SIGKILL."""
-        for sig, wait_s in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+    def stop(self, first_signal: int = signal.SIGINT, timeout_s: float = 20.0) -> int:
+        """`first_signal` (SIGINT: each tool's clean shutdown), then SIGTERM, then SIGKILL;
+        returns the exit code."""
+        for sig, wait_s in ((first_signal, timeout_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
             if self.process.poll() is not None:
                 break
             try:

@@ -8,7 +8,7 @@ generator, not two). Per frame, all with the same log time and header stamp (the
 stamp), in this order:
 
     /camera_info          sensor_msgs/CameraInfo   the intrinsics the fitter is to use
-    /keypoints            the --input-type's message (see keypoint_message)
+    /keypoints            the --input-type's message (msg_adapters.encoders.keypoint_message)
     /ground_truth/joints  geometry_msgs/PoseArray  P*25 BODY_25 joints, metres, camera optical
                                                    frame, person-major, identity orientations
     /ground_truth/smpl    std_msgs/Float32MultiArray  85 values per person, laid out as ~/smpl
@@ -16,8 +16,6 @@ stamp), in this order:
 Camera info comes first so that a player (or the node) has the intrinsics before the frame.
 hri_msgs/Skeleton2D holds one person, so an hri_skeleton2d bag has one person and no
 /keypoints message in a frame where that person is not visible (as a ROS4HRI detector does).
-Standard types are built as rclpy message classes; the third-party detector types, whose
-packages cannot be installed here, as plain dicts that bag_io encodes from the .msg schema.
 """
 from __future__ import annotations
 
@@ -28,14 +26,12 @@ from types import SimpleNamespace
 import numpy as np
 
 from mfpm_ros.bag_io import BagError, BagWriter
+from msg_adapters.encoders import CAMERA_FRAME, camera_info_message, keypoint_message
 
 # The input types' natural keypoint layouts (those with a fixed layout accept only it).
 NATURAL_LAYOUT = {"float32_multiarray": "body25", "pose_array": "body25", "yolo": "coco17",
                   "hri_skeleton2d": "coco18", "openpose_ros": "body25", "openpose_ros2": "body25"}
 FIXED_LAYOUT = {"yolo": "coco17", "hri_skeleton2d": "coco18", "openpose_ros": "body25"}
-# yolo_ros only sends keypoints whose score passes its threshold (default 0.5).
-YOLO_KEYPOINT_THRESHOLD = 0.5
-CAMERA_FRAME = "camera"
 # Frame 0's stamp: a fixed wall-clock-like time (2023-11-14T22:13:20Z), so bags are
 # byte-for-byte reproducible and look like recordings.
 DEFAULT_START_NS = 1_700_000_000_000_000_000
@@ -44,120 +40,6 @@ TOPIC_CAMERA_INFO = "/camera_info"
 TOPIC_KEYPOINTS = "/keypoints"
 TOPIC_GT_JOINTS = "/ground_truth/joints"
 TOPIC_GT_SMPL = "/ground_truth/smpl"
-
-
-def _stamp(stamp_ns: int) -> dict:
-    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-    return {"sec": sec, "nanosec": nanosec}
-
-
-def _header(stamp_ns: int, frame_id: str):
-    from std_msgs.msg import Header
-    from builtin_interfaces.msg import Time
-
-    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-    return Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=frame_id)
-
-
-def camera_info_message(camera, stamp_ns: int, frame_id: str = CAMERA_FRAME):
-    """sensor_msgs/CameraInfo of a pinhole camera without distortion (synth.PinholeCamera)."""
-    from sensor_msgs.msg import CameraInfo
-
-    k = [camera.fx, 0.0, camera.cx, 0.0, camera.fy, camera.cy, 0.0, 0.0, 1.0]
-    return CameraInfo(header=_header(stamp_ns, frame_id), width=int(camera.width),
-                      height=int(camera.height), distortion_model="plumb_bob",
-                      d=[0.0] * 5, k=k, r=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0],
-                      p=[camera.fx, 0.0, camera.cx, 0.0, 0.0, camera.fy, camera.cy, 0.0,
-                         0.0, 0.0, 1.0, 0.0])
-
-
-def keypoint_message(input_type: str, keypoints: np.ndarray, stamp_ns: int, *,
-                     track_ids: list[str] | None = None, frame_id: str = CAMERA_FRAME,
-                     image_size: tuple[int, int] = (1280, 720)):
-    """One detector message holding `keypoints` (P,K,3: x px, y px, confidence; 0 = missing)
-    in the input type's own layout, the way that detector publishes it. The conventions are
-    the ones msg_adapters.inputs reads (see its docstrings); they are built here, not there,
-    because msg_adapters only reads messages."""
-    keypoints = np.asarray(keypoints, dtype=np.float64)
-    people, count = keypoints.shape[:2]
-    ids = list(track_ids) if track_ids is not None else [str(i + 1) for i in range(people)]
-    if input_type == "float32_multiarray":
-        from std_msgs.msg import Float32MultiArray, MultiArrayDimension
-
-        msg = Float32MultiArray()
-        msg.layout.dim = [
-            MultiArrayDimension(label="person", size=people, stride=people * count * 3),
-            MultiArrayDimension(label="keypoint", size=count, stride=count * 3),
-            MultiArrayDimension(label="channel", size=3, stride=3)]
-        msg.layout.data_offset = 0
-        msg.data = keypoints.astype(np.float32).reshape(-1).tolist()
-        return msg
-    if input_type == "pose_array":
-        from geometry_msgs.msg import Point, Pose, PoseArray
-
-        poses = [Pose(position=Point(x=float(x), y=float(y), z=float(c)))
-                 for x, y, c in keypoints.reshape(-1, 3)]
-        return PoseArray(header=_header(stamp_ns, frame_id), poses=poses)
-    header = {"stamp": _stamp(stamp_ns), "frame_id": frame_id}
-    if input_type == "yolo":
-        return {"header": header, "detections": [
-            _yolo_detection(person, track_id, image_size) for person, track_id in zip(keypoints, ids)]}
-    if input_type == "hri_skeleton2d":
-        from msg_adapters.inputs import HRI_TO_COCO18
-
-        if people != 1:
-            raise ValueError(f"hri_msgs/Skeleton2D holds one person, got {people}")
-        width, height = image_size
-        person = keypoints[0]
-        # Skeleton2D index i is our coco18 point HRI_TO_COCO18[i]; coordinates normalised.
-        skeleton = [{"x": float(person[j, 0] / width), "y": float(person[j, 1] / height),
-                     "c": float(person[j, 2])} for j in HRI_TO_COCO18]
-        return {"header": header, "skeleton": skeleton}
-    if input_type == "openpose_ros":
-        humans = []
-        for person in keypoints:
-            visible = person[:, 2] > 0
-            box = _box(person)
-            humans.append({
-                "num_body_key_points_with_non_zero_prob": int(visible.sum()),
-                "body_bounding_box": {"x": box[0], "y": box[1], "width": box[2], "height": box[3]},
-                # Face and hands are not detected: zero points, as openpose_ros sends them.
-                "body_key_points_with_prob": [{"x": float(x), "y": float(y), "prob": float(c)}
-                                              for x, y, c in person]})
-        # openpose_ros stamps `header` when OpenPose finished and copies the image's header to
-        # `image_header`; a bag of synthetic frames has no processing delay.
-        return {"header": header, "image_header": header, "num_humans": people,
-                "human_list": humans}
-    if input_type == "openpose_ros2":
-        return {"header": header, "pose_key_points_list": [
-            {"pose_key_points": [{"x": float(x), "y": float(y), "score": float(c)}
-                                 for x, y, c in person]} for person in keypoints]}
-    raise ValueError(f"unknown input type {input_type!r}")
-
-
-def _box(person: np.ndarray) -> tuple[float, float, float, float]:
-    """(x, y, width, height) around the visible points (zeros when none is)."""
-    visible = person[person[:, 2] > 0]
-    if not len(visible):
-        return 0.0, 0.0, 0.0, 0.0
-    low, high = visible[:, :2].min(axis=0), visible[:, :2].max(axis=0)
-    return float(low[0]), float(low[1]), float(high[0] - low[0]), float(high[1] - low[1])
-
-
-def _yolo_detection(person: np.ndarray, track_id: str, image_size) -> dict:
-    """One yolo_msgs/Detection: 1-based keypoint ids, only points above the threshold."""
-    x, y, w, h = _box(person)
-    kept = [j for j in range(len(person)) if person[j, 2] >= YOLO_KEYPOINT_THRESHOLD]
-    score = float(np.mean(person[kept, 2])) if kept else 0.0
-    return {
-        "class_id": 0, "class_name": "person", "score": score, "id": track_id,
-        "bbox": {"center": {"position": {"x": x + w / 2, "y": y + h / 2}, "theta": 0.0},
-                 "size": {"x": w, "y": h}},
-        "mask": {"height": int(image_size[1]), "width": int(image_size[0]), "data": []},
-        "keypoints": {"data": [{"id": j + 1, "point": {"x": float(person[j, 0]), "y": float(person[j, 1])},
-                                "score": float(person[j, 2])} for j in kept]},
-        "keypoints3d": {"data": [], "frame_id": ""},
-    }
 
 
 def ground_truth_messages(frame, stamp_ns: int, frame_id: str = CAMERA_FRAME):

@@ -9,8 +9,9 @@ can never disagree). Threads:
 
 Topics (relative, so namespaces and remapping work): subscribes `keypoints` (type from
 `input_type`) and `camera_info`; publishes `~/markers`, `~/joints`, `~/smpl` and `/diagnostics`.
-Exit status: 0 after SIGINT/SIGTERM, 1 when the model or the input message package cannot be
-loaded, 2 for an invalid parameter value.
+Exit status: 0 after SIGINT/SIGTERM, 1 when the body model cannot be loaded, 2 for an invalid
+parameter value (an input_type whose message package is not installed included) or unusable
+--ros-args; each failure is one error line. `kill -USR1 <pid>` prints every thread's stack.
 """
 from __future__ import annotations
 

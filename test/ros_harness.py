@@ -1,16 +1,14 @@
 """Topic-level test harness: real rclpy, real DDS, separate processes on localhost.
 
-Each test run takes a ROS domain of its own (a lock file per domain id) so parallel runs on one
-machine never hear each other, and discovery is limited to localhost. `RosProcess` starts a
+Each test run takes a ROS domain of its own (a lock file per domain id, shared with the demo and
+the soak through mfpm_ros.live_run) so parallel runs on one machine never hear each other, and
+discovery is limited to localhost. `RosProcess` starts a
 command (the node, a player, a publisher script), keeps its output in a file and always stops
 it; `TestNode` is this process's side: an rclpy context of its own, spun in a thread.
 """
 from __future__ import annotations
 
-import fcntl
 import os
-import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -19,46 +17,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from mfpm_ros import live_run
+from mfpm_ros.live_run import DomainLease  # noqa: F401  (re-exported for the fixtures)
+
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
-# Domain ids 1..101 keep DDS port numbers (7400 + 250 * id) well inside the usable range.
-_DOMAIN_IDS = range(1, 102)
-
-
-class DomainLease:
-    """Holds an exclusive lock on one ROS_DOMAIN_ID for the lifetime of the test session."""
-
-    def __init__(self) -> None:
-        start = os.getpid() % len(_DOMAIN_IDS)
-        ids = list(_DOMAIN_IDS)
-        for domain_id in ids[start:] + ids[:start]:
-            path = Path(tempfile.gettempdir()) / f"mfpm_ros_test_domain_{domain_id}.lock"
-            handle = open(path, "w")
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                handle.close()
-                continue
-            self.domain_id, self._handle = domain_id, handle
-            return
-        raise RuntimeError("every ROS domain id 1..101 is locked by another test run")
-
-    def release(self) -> None:
-        self._handle.close()
-
-
 def ros_environment(domain_id: int, base: dict[str, str] | None = None) -> dict[str, str]:
     """Environment for a child process on the test's private, localhost-only domain."""
-    env = dict(os.environ if base is None else base)
-    env.update(
-        ROS_DOMAIN_ID=str(domain_id),
-        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-        PYTHONUNBUFFERED="1",
-        RCUTILS_LOGGING_BUFFERED_STREAM="0",
-        RCUTILS_COLORIZED_OUTPUT="0",
-    )
-    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated in Jazzy; the range above replaces it
-    return env
+    return live_run.environment(domain_id, base)
 
 
 def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.02) -> Any:
@@ -73,49 +39,18 @@ def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str, poll_s
         time.sleep(poll_s)
 
 
-class RosProcess:
-    """A child process on the test domain; output goes to a file so pipes never fill up."""
+class RosProcess(live_run.Child):
+    """A child process on the test domain (the demo's and soak's process wrapper); its output
+    goes to a file so pipes never fill up, and `stop()` always ends it."""
 
     def __init__(self, command: Sequence[str], domain_id: int, *, cwd: Path = REPO,
                  env: dict[str, str] | None = None) -> None:
-        self.command = list(command)
-        self._log = tempfile.NamedTemporaryFile(prefix="mfpm_proc_", suffix=".log", delete=False)
-        self.log_path = Path(self._log.name)
-        self.process = subprocess.Popen(
-            self.command, cwd=cwd, env=ros_environment(domain_id, env), stdout=self._log,
-            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
-
-    @property
-    def pid(self) -> int:
-        return self.process.pid
-
-    def output(self) -> str:
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
-    def running(self) -> bool:
-        return self.process.poll() is None
+        log_dir = tempfile.mkdtemp(prefix="mfpm_proc_")
+        super().__init__(Path(command[0]).name, list(command), ros_environment(domain_id, env),
+                         Path(log_dir), cwd=cwd)
 
     def assert_running(self) -> None:
-        if not self.running():
-            raise AssertionError(f"{self.command} exited with {self.process.returncode}:\n{self.output()}")
-
-    def stop(self, sig: int = signal.SIGINT, timeout_s: float = 15.0) -> int:
-        """SIGINT (a clean ROS shutdown), then SIGTERM, then SIGKILL; returns the exit code."""
-        for signal_to_send, wait_s in ((sig, timeout_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-            if self.process.poll() is not None:
-                break
-            try:
-                self.process.send_signal(signal_to_send)
-            except ProcessLookupError:
-                break
-            try:
-                self.process.wait(wait_s)
-            except subprocess.TimeoutExpired:
-                continue
-        self._log.close()
-        return self.process.wait()
+        self.check()
 
     def __enter__(self) -> "RosProcess":
         return self

@@ -17,7 +17,8 @@ import pytest
 
 from mfpm_ros.bag_io import BagError, BagWriter, open_bag
 from mfpm_ros.make_bag import (TOPIC_CAMERA_INFO, TOPIC_GT_JOINTS, TOPIC_GT_SMPL,
-                               TOPIC_KEYPOINTS, YOLO_KEYPOINT_THRESHOLD, make_bag)
+                               TOPIC_KEYPOINTS, make_bag)
+from msg_adapters.encoders import YOLO_KEYPOINT_THRESHOLD
 
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / "bags"

@@ -163,8 +163,10 @@ class FitConfig:
     temporal_shape_weight: float = 50.0  # a person's shape does not change
     temporal_transl_weight: float = 5.0
     # Cold fallback when the warm fit's mean reprojection error exceeds this fraction of the
-    # 2D torso height (about 10 cm on an adult) [measured].
-    warm_fallback_rel_error: float = 0.12                                          # [ours]
+    # 2D torso height: the track has lost its person [measured: 0.12 fired on every frame of
+    # people 30 px tall, whose detector noise alone is ~0.1 torso; subtler drift is the energy
+    # test's below].
+    warm_fallback_rel_error: float = 0.5
     # ... or when its joint energy per keypoint exceeds ratio x that of the track's last cold
     # fit + floor (reference px^2): a warm start can slide into a worse basin whose 2D error
     # is still small; the cold refit is kept only if its energy is clearly lower [measured: on
