@@ -445,15 +445,18 @@ class MfpmNode(Node):
         previous = self.pipeline.settings
         try:
             self.pipeline.update_settings(settings)
-        except (ModelFileError, ValueError, OSError) as error:
-            # The file passed the cheap checks but does not load: the pipeline kept the previous
-            # model; put the parameters back so they say what is in use.
+        except Exception as error:  # noqa: BLE001 - ModelFileError, or torch failing on a device
+            # The file passed the cheap checks but does not load (or the device failed): the
+            # pipeline kept its previous state. Keep the model in use, take the other changes of
+            # the same request, and put the model parameters back so they say what is in use.
             self.get_logger().error(f"parameter change refused, keeping the previous model: {error}")
-            reverted = [Parameter(name, value=getattr(previous, name))
-                        for name in ("model_path", "gmm_path", "device")
-                        if getattr(previous, name) != getattr(settings, name)]
-            self.set_parameters(reverted)
-            return
+            model_fields = {name: getattr(previous, name)
+                            for name in ("model_path", "gmm_path", "device")}
+            settings = dataclasses.replace(settings, **model_fields)
+            self.pipeline.update_settings(settings)    # same model: no reload, cannot fail on it
+            self.set_parameters([Parameter(name, value=value)
+                                 for name, value in model_fields.items()
+                                 if self.get_parameter(name).value != value])
         changed = [name for name in _settings_fields()
                    if getattr(previous, name) != getattr(settings, name)]
         if changed:
@@ -490,6 +493,58 @@ class MfpmNode(Node):
         self.destroy_node()
 
 
+# Fast DDS's shared-memory segment is 512 KB by default, less than one mesh MarkerArray
+# (~1.4 MB): the mesh then goes out as UDP fragments, and a subscriber that also listens to
+# ~/joints (RViz with a planner display, the benchmark) loses packets on the loopback socket and
+# waits for the 3 s heartbeat to repair them, so ~/joints stalls for seconds. Measured here: 12 of
+# 60 frames 1.5-2.8 s late with the default, none with an 8 MB segment (room for a few people's
+# meshes). Only the node's own participant is configured, and only when the user has not
+# configured Fast DDS; MFPM_DEFAULT_DDS=1 keeps Fast DDS's defaults.
+_FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>mfpm_shm</transport_id>
+      <type>SHM</type>
+      <segment_size>8388608</segment_size>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>mfpm_udp</transport_id>
+      <type>UDPv4</type>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="mfpm_node" is_default_profile="true">
+    <rtps>
+      <userTransports>
+        <transport_id>mfpm_shm</transport_id>
+        <transport_id>mfpm_udp</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+"""
+_DDS_SETTINGS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE",
+                 "FASTDDS_BUILTIN_TRANSPORTS", "MFPM_DEFAULT_DDS")
+
+
+def _configure_fast_dds() -> str | None:
+    """Points Fast DDS at _FASTDDS_PROFILE (a private temporary file, removed by the caller);
+    None when another RMW is used or Fast DDS is configured already."""
+    if os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") not in (
+            "rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp"):
+        return None
+    if any(os.environ.get(name) for name in _DDS_SETTINGS):
+        return None
+    import tempfile
+
+    handle, path = tempfile.mkstemp(prefix="mfpm_fastdds_", suffix=".xml")
+    with os.fdopen(handle, "w") as stream:
+        stream.write(_FASTDDS_PROFILE)
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = path
+    return path
+
+
 def _startup_error(error: BaseException) -> str:
     """One line for a parameter refused at start (rclpy's own text buries the reason)."""
     # rclpy formats "<message>: <parameter name>"; the value error's message ends in "Reason: ..."
@@ -516,12 +571,16 @@ def main(args: list[str] | None = None) -> int:
     node: MfpmNode | None = None
     # `kill -USR1 <pid>` prints every thread's stack: the way to see what a busy node is doing.
     faulthandler.register(signal.SIGUSR1, all_threads=True)
-    previous_handlers = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous_handlers = {sig: signal.signal(sig, request_stop)
+                         for sig in (signal.SIGINT, signal.SIGTERM)}
     logger = rclpy.logging.get_logger(NODE_NAME)
+    dds_profile = _configure_fast_dds()
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except RCLError as error:       # a malformed --ros-args (remap rule, params file, ...)
         logger.error(f"cannot start: {error}")
+        if dds_profile:
+            os.unlink(dds_profile)
         return 2
     try:
         try:
@@ -547,6 +606,8 @@ def main(args: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         for sig, handler in previous_handlers.items():
             signal.signal(sig, handler)
+        if dds_profile:
+            os.unlink(dds_profile)
 
 
 if __name__ == "__main__":

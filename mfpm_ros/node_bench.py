@@ -39,7 +39,8 @@ WINDOW = 3                      # frames in flight during the capacity phase
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mfpm_node_bench", description=__doc__.split("\n\n")[0])
     p.add_argument("--minutes", type=float, default=5.0, help="length of the steady run (default 5)")
-    p.add_argument("--rate", type=float, default=30.0, help="input rate of the steady run, Hz (default 30)")
+    p.add_argument("--rate", type=float, default=30.0,
+                   help="input rate of the steady run, Hz (default 30)")
     p.add_argument("--capacity-seconds", type=float, default=20.0,
                    help="length of the capacity phase (default 20 s; 0 skips it)")
     p.add_argument("--cores", type=int, default=2, help="CPUs to pin node and bench to (0 = no pinning)")
@@ -100,22 +101,21 @@ class Bench:
         # Raw subscriptions: this process only needs arrival times (and sizes), and decoding
         # meshes in Python would steal the node's CPU time on a 2-core machine.
         self.ros.create_subscription(PoseArray, "/mfpm/joints", self._on_joints, reliable, raw=True)
-        self.ros.create_subscription(MarkerArray, "/mfpm/markers", self._on_markers, reliable, raw=True)
+        self.ros.create_subscription(MarkerArray, "/mfpm/markers", self._on_markers, reliable,
+                                     raw=True)
         from diagnostic_msgs.msg import DiagnosticArray
         self.node_report: dict[str, str] = {}
         self.ros.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         self.publisher = self.ros.create_publisher(self.msg_type, "/keypoints", reliable)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.ros)
+        self._stop = threading.Event()
         self._spinner = threading.Thread(target=self._spin, daemon=True)
         self._spinner.start()
 
     def _spin(self) -> None:
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # noqa: BLE001 - context shut down under us at the end
-            pass
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
 
     def _on_joints(self, _raw: bytes) -> None:
         with self._arrived:
@@ -154,7 +154,8 @@ class Bench:
         deadline = time.monotonic() + timeout_s
         while not predicate():
             if self.node_process.poll() is not None:
-                raise RuntimeError(f"mfpm_node exited ({self.node_process.returncode}); log: {self.log.name}")
+                raise RuntimeError(f"mfpm_node exited ({self.node_process.returncode}); "
+                                   f"log: {self.log.name}")
             if time.monotonic() > deadline:
                 raise RuntimeError(f"timed out waiting for {what}; node log: {self.log.name}")
             time.sleep(0.05)
@@ -236,7 +237,8 @@ class Bench:
             "mesh_rate_hz": len(meshes) / duration if duration > 0 else 0.0,
             "rss_mb": rss,
             # The node's own figures (its fit time per frame, recent frames; drops must be 0).
-            "node_fit_ms": {"mean": report.get("fit_latency_mean_ms"), "p95": report.get("fit_latency_p95_ms")},
+            "node_fit_ms": {"mean": report.get("fit_latency_mean_ms"),
+                            "p95": report.get("fit_latency_p95_ms")},
             "node_dropped": report.get("dropped"),
         }
 
@@ -249,6 +251,8 @@ class Bench:
                 self.node_process.wait(20)
             except subprocess.TimeoutExpired:
                 self.node_process.kill()
+        self._stop.set()                   # the spinner first: rcl must not be torn down under it
+        self._spinner.join(5.0)
         self.executor.shutdown(timeout_sec=1.0)
         self.ros.destroy_node()
         rclpy.try_shutdown(context=self.context)

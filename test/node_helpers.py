@@ -321,11 +321,6 @@ def all_finite(msg) -> bool:
     return bool(np.isfinite(np.asarray(values, dtype=np.float64)).all())
 
 
-def pelvis_relative_error_m(predicted: np.ndarray, truth: np.ndarray) -> float:
-    """Mean joint distance after putting both pelvises (BODY_25 MidHip, 8) at the origin."""
-    return float(np.linalg.norm((predicted - predicted[8]) - (truth - truth[8]), axis=-1).mean())
-
-
 def process_rss_mb(pid: int) -> float:
     import psutil
 

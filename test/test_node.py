@@ -11,11 +11,8 @@ with the true camera, so the 3D joints can be compared with the truth that gener
 """
 from __future__ import annotations
 
-import re
 import signal
-import subprocess
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,7 +24,7 @@ from node_helpers import (CAMERA_PARAMETERS, NodeUnderTest, all_finite, float32_
                           joints_array, malformed_float32_messages, marker_ids,
                           marker_namespaces, nan_float32_message, node_command,
                           pose_array_message, sequence, stamp_ns)
-from ros_harness import PYTHON, REPO, RosProcess, TestNode, wait_until
+from ros_harness import REPO, RosProcess, TestNode, wait_until
 
 pytestmark = pytest.mark.timeout(900)
 

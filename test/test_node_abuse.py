@@ -13,11 +13,10 @@ import statistics
 import threading
 import time
 
-import numpy as np
 import pytest
 
 from node_helpers import (CAMERA_PARAMETERS, NodeUnderTest, all_finite, float32_message,
-                          joints_array, malformed_float32_messages, marker_ids,
+                          malformed_float32_messages, marker_ids,
                           marker_namespaces, node_command, pose_array_message,
                           process_rss_mb, sequence, stamp_ns)
 from ros_harness import RosProcess, TestNode, wait_until

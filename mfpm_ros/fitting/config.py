@@ -171,7 +171,8 @@ class FitConfig:
     # fit + floor (reference px^2): a warm start can slide into a worse basin whose 2D error
     # is still small; the cold refit is kept only if its energy is clearly lower [measured: on
     # 30 Hz synthetic sequences the warm fits of a bent-over person drifted to twice the cold
-    # energy; ratio 1.5 / replace 0.7 gave 65 mm tracked PA-MPJPE against 67.5 without it].
+    # energy. Tracked PA-MPJPE over 11 sequences: 55.5 mm with ratio 1.5 / floor 1, 69 mm with
+    # 2 / 2 (a bent-over person's track drifts to 200 mm), 67.5 mm without the test].
     warm_fallback_energy_ratio: float = 1.5
     warm_fallback_energy_floor: float = 1.0
     warm_replace_ratio: float = 0.7      # cold replaces warm if its energy is below this x warm
