@@ -186,7 +186,10 @@ def run_methods(clips: list[Clip], fitters: dict, tracker_factory, methods: Sequ
                 t0 = time.perf_counter()
                 res = fitters[m].fit(fr.keypoints, layout, cam)
                 dt = (time.perf_counter() - t0) * 1000.0
-                runs[m].cold_ms.append(dt)
+                # Latency of calls that fitted the person (a refused person returns at once;
+                # failures are counted separately).
+                if res and res[0].fitted:
+                    runs[m].cold_ms.append(dt)
                 _record(runs[m], clip, ci, i, fr, res, dt, warm=False)
                 if progress is not None:
                     progress.update(1)
@@ -202,6 +205,13 @@ def run_methods(clips: list[Clip], fitters: dict, tracker_factory, methods: Sequ
                 flag = _is_warm(res[0]) if res else None
                 warm = (not first) if flag is None else flag
                 tr = runs["mfpm_tracking"]
+                if not (res and res[0].fitted):
+                    first = False
+                    if i in evals:
+                        _record(tr, clip, ci, i, fr, res, dt, warm=warm)
+                        if progress is not None:
+                            progress.update(1)
+                    continue
                 (tr.warm_ms if warm else tr.cold_ms).append(dt)
                 if not first:
                     # Every frame after the first is a tracking frame, whether its warm fit
@@ -258,14 +268,28 @@ def _pct(x, q) -> float | None:
     return None if not math.isfinite(v) else v
 
 
+def _view_angle_deg(gt: np.ndarray) -> np.ndarray:
+    """Angle between the true body's facing and the direction to the camera, degrees.
+    gt (25,3) -> float or (B,25,3) -> (B,)."""
+    g = np.asarray(gt, dtype=np.float64)
+    to_cam = -g[..., M.MID_HIP, :] / np.linalg.norm(g[..., M.MID_HIP, :], axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip((M.facing_direction(g) * to_cam).sum(-1), -1, 1)))
+
+
+def _view_class(gt: np.ndarray) -> str:
+    """'front' (< 45 deg), 'side' (45-135 deg) or 'back' (> 135 deg) for one body (25,3)."""
+    a = float(_view_angle_deg(gt))
+    return "front" if a < 45 else ("side" if a <= 135 else "back")
+
+
 def score(run: MethodRuns, actions: Sequence[str]) -> dict:
     """Per-action and overall metrics of one method (JSON-ready; None where there is no data)."""
     per = {a: [r for r in run.records if r.action == a] for a in actions}
     out: dict = {k: {} for k in ("pa_mpjpe_mm", "pa_mpjpe_sum14_mm", "max_sum14_mm", "max_pa_mpjpe_mm",
                                  "mpjpe_pelvis_mm", "flip_rate_per_action", "head_err_deg_per_action",
                                  "facing_err_deg_per_action", "frames_per_action",
-                                 "fit_failures_per_action")}
-    all_pa, all_sum, all_pel, all_flip, all_head, all_face = [], [], [], [], [], []
+                                 "fit_failures_per_action", "pa_mpjpe_head_visible_mm")}
+    all_pa, all_sum, all_pel, all_flip, all_head, all_face, all_vis = [], [], [], [], [], [], []
     for a in actions:
         rec = [r for r in per[a] if r.fitted]
         out["frames_per_action"][a] = len(per[a])
@@ -279,13 +303,19 @@ def score(run: MethodRuns, actions: Sequence[str]) -> dict:
             face = np.atleast_1d(M.facing_error_deg(pred, gt))
             flip = np.atleast_1d(M.is_flip(pred, gt)).astype(float)
             head = np.atleast_1d(M.head_error_deg(pred, gt))
+            vis = np.array([r.head_visible for r in rec])
         else:
+            vis = np.zeros(0, bool)
             pa = sm = pel = face = flip = head = np.zeros(0)
         out["pa_mpjpe_mm"][a] = _mean(pa)
         out["pa_mpjpe_sum14_mm"][a] = _mean(sm)
         out["max_sum14_mm"][a] = _max(sm)
         out["max_pa_mpjpe_mm"][a] = _max(pa)
         out["mpjpe_pelvis_mm"][a] = _mean(pel)
+        # Frames where the detector saw at least 3 of the 5 head points: where a head term
+        # can act at all (Table 2's comparison).
+        out["pa_mpjpe_head_visible_mm"][a] = _mean(pa[vis]) if vis.any() else None
+        all_vis += list(pa[vis])
         out["flip_rate_per_action"][a] = _mean(flip)
         out["head_err_deg_per_action"][a] = _mean(head)
         out["facing_err_deg_per_action"][a] = _mean(face)
@@ -298,8 +328,7 @@ def score(run: MethodRuns, actions: Sequence[str]) -> dict:
     if ok:
         pred = np.stack([r.pred for r in ok])
         gt = np.stack([r.gt for r in ok])
-        to_cam = -gt[:, M.MID_HIP] / np.linalg.norm(gt[:, M.MID_HIP], axis=1, keepdims=True)
-        ang = np.degrees(np.arccos(np.clip((M.facing_direction(gt) * to_cam).sum(1), -1, 1)))
+        ang = _view_angle_deg(gt)
         cls = np.where(ang < 45, "front", np.where(ang <= 135, "side", "back"))
         pa_all = np.atleast_1d(M.pa_mpjpe(pred, gt))
         flip_all = np.atleast_1d(M.is_flip(pred, gt)).astype(float)
@@ -314,6 +343,7 @@ def score(run: MethodRuns, actions: Sequence[str]) -> dict:
     out["max_sum14_mm"]["mean"] = _mean(v for k, v in out["max_sum14_mm"].items() if v is not None)
     out["max_pa_mpjpe_mm"]["mean"] = _mean(v for k, v in out["max_pa_mpjpe_mm"].items() if v is not None)
     out["mpjpe_pelvis_mm"]["mean"] = _mean(all_pel)
+    out["pa_mpjpe_head_visible_mm"]["mean"] = _mean(all_vis)
     out["flip_rate"] = _mean(all_flip) if all_flip else 0.0
     out["head_err_deg"] = _mean(all_head)
     out["facing_err_deg"] = _mean(all_face)
@@ -347,13 +377,14 @@ def check_targets(settings: dict, actions: Sequence[str]) -> list[dict]:
                     "figures": {a: [mf["pa_mpjpe_mm"][a], sp["pa_mpjpe_mm"][a]] for a in worse}})
         if "mfpm_no_head" in ms:
             nh = ms["mfpm_no_head"]
-            vis = block.get("head_visible_fraction", {})
-            head_actions = [a for a in actions if (vis.get(a) or 0) >= 0.5]
-            worse = [a for a in head_actions if mf["pa_mpjpe_mm"].get(a) is not None
-                     and nh["pa_mpjpe_mm"].get(a) is not None and not mf["pa_mpjpe_mm"][a] < nh["pa_mpjpe_mm"][a]]
+            # Scored on the frames where the head was detected (>= 3 of 5 head points), per
+            # action; actions with no such frame are skipped.
+            key = "pa_mpjpe_head_visible_mm"
+            head_actions = [a for a in actions if mf[key].get(a) is not None and nh[key].get(a) is not None]
+            worse = [a for a in head_actions if not mf[key][a] < nh[key][a]]
             out.append({"setting": s, "target": "mfpm PA-MPJPE < mfpm_no_head where the head is visible",
                         "pass": not worse, "actions": head_actions,
-                        "figures": {a: [mf["pa_mpjpe_mm"][a], nh["pa_mpjpe_mm"][a]] for a in worse}})
+                        "figures": {a: [mf[key][a], nh[key][a]] for a in worse}})
         out.append({"setting": s, "target": "mfpm flip rate < 2 %", "pass": mf["flip_rate"] < 0.02,
                     "figures": {"mfpm": mf["flip_rate"]}})
         if mf["head_err_deg"] is not None and sp["head_err_deg"] is not None:
@@ -384,6 +415,18 @@ def _fmt(v, digits=1) -> str:
 def markdown_tables(result: dict) -> str:
     lines = []
     actions = result["actions"]
+    meta = result.get("meta")
+    if meta:
+        mc = meta["machine"]
+        lines.append(f"Command: `{meta['command']}`  \n"
+                     f"Date {meta['date_utc']}; {mc['cpu']}, {mc['affinity_cpus']} CPUs, "
+                     f"{mc['memory_gb']} GiB, {mc['platform']}; torch {meta['torch']}, "
+                     f"{meta['torch_threads']} thread(s) per fit; {meta['elapsed_s']} s wall, "
+                     f"{meta['cpu_s']} s CPU; code {meta['git_commit']} / {meta['source_sha256_16']}.  \n"
+                     f"{result['settings'][next(iter(result['settings']))]['frames_per_action']} evaluation "
+                     f"frames per action and setting ({meta['rate_hz']:.0f} Hz clips, one frame in "
+                     f"{meta['eval_stride']} scored), seed {meta['seed']}; errors over the 14 joints "
+                     f"{', '.join(meta['eval_joints'])}.\n")
     for s, block in result["settings"].items():
         ms = block["methods"]
         lines.append(f"## Setting `{s}`\n")
@@ -391,6 +434,7 @@ def markdown_tables(result: dict) -> str:
                 ("pa_mpjpe_mm", "PA-MPJPE, mean over the 14 joints (mm)", 1),
                 ("pa_mpjpe_sum14_mm", "PA-MPJPE, sum over the 14 joints (mm; the paper's figure, Table 3)", 0),
                 ("max_sum14_mm", "Maximum per-frame error, sum over 14 joints (mm; Table 1)", 0),
+                ("pa_mpjpe_head_visible_mm", "PA-MPJPE on frames with the head detected (mm; Table 2)", 1),
                 ("mpjpe_pelvis_mm", "MPJPE after pelvis alignment (mm)", 1),
                 ("flip_rate_per_action", "Front/back flip rate (%)", 1),
                 ("head_err_deg_per_action", "Head direction error (deg)", 1)):
@@ -423,8 +467,9 @@ def markdown_tables(result: dict) -> str:
         lines.append("")
         lines.append("**Summary**\n")
         lines.append("| method | PA-MPJPE mm | sum14 mm | MPJPE-pelvis mm | flip % | head deg | "
-                     "cold p50/p95 ms | warm p50/p95 ms | iterations | failures |")
-        lines.append("|---" * 10 + "|")
+                     "cold p50/p95 ms | warm p50/p95 ms | all tracking frames p50/p95 ms (warm fits "
+                     "redone cold) | iterations | failures |")
+        lines.append("|---" * 11 + "|")
         for m, d in ms.items():
             lat = d["latency_ms"]
             lines.append(
@@ -432,7 +477,9 @@ def markdown_tables(result: dict) -> str:
                 f"{_fmt(d['mpjpe_pelvis_mm']['mean'])} | {_fmt(d['flip_rate'] * 100)} | {_fmt(d['head_err_deg'])} | "
                 f"{_fmt(lat['cold_p50'], 0)}/{_fmt(lat['cold_p95'], 0)} | "
                 f"{_fmt(lat['warm_p50'], 1)}/{_fmt(lat['warm_p95'], 1)} | "
-                f"{_fmt(d['iterations']['mean'], 0)} | {d['fit_failures']}/{d['frames']} |")
+                + (f"{_fmt(lat.get('tracking_p50'), 1)}/{_fmt(lat.get('tracking_p95'), 1)} "
+                   f"({_fmt(100 * d['warm_fallback_rate'], 0)} %) | " if "warm_fallback_rate" in d else "- | ")
+                + f"{_fmt(d['iterations']['mean'], 0)} | {d['fit_failures']}/{d['frames']} |")
         lines.append("")
     if result.get("targets"):
         lines.append("## Targets\n")
@@ -471,6 +518,33 @@ def _machine() -> dict:
     return {"platform": platform.platform(), "python": platform.python_version(), "cpu": cpu,
             "cpu_count": os.cpu_count(), "memory_gb": mem_gb,
             "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None}
+
+
+def source_digest() -> str:
+    """sha256 (first 16 hex) of the fitter, model and generator sources: which code made a run
+    (the repository may have uncommitted changes while it is developed)."""
+    import hashlib
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for p in sorted([*root.glob("fitting/*.py"), root / "synth.py", root / "metrics.py",
+                     root / "forward.py", root / "keypoints.py", root / "body_model.py", Path(__file__)]):
+        if p.exists():
+            h.update(p.name.encode()); h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _git_commit() -> str | None:
+    import subprocess
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=Path(__file__).resolve().parent, capture_output=True, text=True, timeout=10)
+        if out.returncode == 0:
+            return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return None
 
 
 def peak_rss_mb() -> float:
@@ -543,13 +617,22 @@ def _fit_sheet(runs: dict, clips: dict, path: Path, fit_model, n: int = 6) -> bo
     from mfpm_ros.forward import KeypointForward
     from mfpm_ros.keypoints import BODY25_BONES
     picks = []
+    used_actions: set[str] = set()
     for s in runs:
         rec = [r for r in runs[s].get("mfpm", MethodRuns()).records if r.fitted]
         if not rec:
             continue
-        # Spread over actions and views: every k-th record.
-        step = max(1, len(rec) // max(1, n // len(runs)))
-        picks += [(s, r) for r in rec[::step][: max(1, n // len(runs))]]
+        # Typical fits, not the best or worst: per view class (front, side, back) the record
+        # whose error is nearest the method's median, each from an action not shown yet.
+        pa = np.array([M.pa_mpjpe(r.pred, r.gt) for r in rec])
+        med = float(np.median(pa))
+        cls = [_view_class(r.gt) for r in rec]
+        for v in ("front", "side", "back")[: max(1, n // len(runs))]:
+            cand = [i for i in range(len(rec)) if cls[i] == v and rec[i].action not in used_actions]
+            cand = cand or [i for i in range(len(rec)) if cls[i] == v] or list(range(len(rec)))
+            i = min(cand, key=lambda i: abs(pa[i] - med))
+            used_actions.add(rec[i].action)
+            picks.append((s, rec[i]))
     if not picks:
         return False
     kf = KeypointForward(fit_model)
@@ -620,7 +703,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="comma-separated subset of the actions (default: all 11)")
     p.add_argument("--frames", type=int, default=None, help="evaluation frames per action")
     p.add_argument("--methods", default=None, help=f"comma-separated subset of {','.join(METHODS)}")
-    p.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads for the fits (default: FitConfig.threads, the fitter's own choice)")
     p.add_argument("--markdown", metavar="PATH", help="also write the tables to this file")
     p.add_argument("--verbose", action="store_true",
                    help="one line per action on stderr (for runs without a terminal)")
@@ -642,7 +726,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     plan = plan_for(args.frames, args.quick)
 
     import torch
-    torch.set_num_threads(max(1, args.threads))
     from mfpm_ros.body_model import load_body_model
     from mfpm_ros.fitting import FitConfig, Fitter, Tracker
     try:
@@ -652,9 +735,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     from tqdm import tqdm
 
     t_start = time.perf_counter()
+    cpu_start = time.process_time()
     fit_model = load_body_model()
-    configs = {"smplify": FitConfig.smplify(), "mfpm_no_head": FitConfig.mfpm_no_head(),
-               "mfpm": FitConfig(), "mfpm_tracking": FitConfig()}
+    over = {} if args.threads is None else {"threads": max(1, args.threads)}
+    configs = {"smplify": FitConfig.smplify(**over), "mfpm_no_head": FitConfig.mfpm_no_head(**over),
+               "mfpm": FitConfig(**over), "mfpm_tracking": FitConfig(**over)}
+    digest = source_digest()            # the code this run uses, before anything can change
     fitters = {m: Fitter(fit_model, configs[m]) for m in methods}
     tracker_factory = (lambda: Tracker(fitters["mfpm_tracking"], TrackerConfig())) \
         if "mfpm_tracking" in methods else None
@@ -710,7 +796,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "numpy": np.__version__, "seed": args.seed, "quick": bool(args.quick),
         "rate_hz": RATE_HZ, "eval_stride": STRIDE, "model": getattr(fit_model, "name", "?"),
         "layout": "body25", "elapsed_s": round(time.perf_counter() - t_start, 1),
+        # CPU time of this process (all threads): less sensitive than wall time to other
+        # programs on a shared machine, though spinning worker threads inflate it.
+        "cpu_s": round(time.process_time() - cpu_start, 1),
+        "load_average_at_end": [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None,
         "peak_rss_mb": round(peak_rss_mb(), 1),
+        "git_commit": _git_commit(), "source_sha256_16": digest,
+        "fit_threads": getattr(configs["mfpm"], "threads", None),
         "time_s": {k: round(v, 1) for k, v in spent.items()},
         "eval_joints": list(M.EVAL14_NAMES),
         "note": "latencies are wall clock on a shared machine; one process runs all methods"}
@@ -723,8 +815,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         except Exception as e:      # a plot must never lose the numbers
             print(f"mfpm_bench: plots failed: {e!r}", file=sys.stderr)
     print(text)
-    print(f"(elapsed {result['meta']['elapsed_s']} s, peak RSS {result['meta']['peak_rss_mb']} MB, "
-          f"{result['meta']['torch_threads']} torch threads)")
+    print(f"(elapsed {result['meta']['elapsed_s']} s, CPU {result['meta']['cpu_s']} s, peak RSS "
+          f"{result['meta']['peak_rss_mb']} MB, {result['meta']['torch_threads']} torch thread(s) per fit, "
+          f"{result['meta']['machine']['affinity_cpus']} CPUs available)")
     if args.markdown:
         Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
         Path(args.markdown).write_text(text + "\n")

@@ -12,6 +12,8 @@ Topics (relative, so namespaces and remapping work): subscribes `keypoints` (typ
 Exit status: 0 after SIGINT/SIGTERM, 1 when the body model cannot be loaded, 2 for an invalid
 parameter value (an input_type whose message package is not installed included) or unusable
 --ros-args; each failure is one error line. `kill -USR1 <pid>` prints every thread's stack.
+With Fast DDS (the default RMW) and no DDS configuration of the user's, the node's participant
+gets a larger shared-memory segment so mesh markers do not delay ~/joints (_FASTDDS_PROFILE).
 """
 from __future__ import annotations
 
@@ -494,12 +496,12 @@ class MfpmNode(Node):
 
 
 # Fast DDS's shared-memory segment is 512 KB by default, less than one mesh MarkerArray
-# (~1.4 MB): the mesh then goes out as UDP fragments, and a subscriber that also listens to
-# ~/joints (RViz with a planner display, the benchmark) loses packets on the loopback socket and
-# waits for the 3 s heartbeat to repair them, so ~/joints stalls for seconds. Measured here: 12 of
-# 60 frames 1.5-2.8 s late with the default, none with an 8 MB segment (room for a few people's
-# meshes). Only the node's own participant is configured, and only when the user has not
-# configured Fast DDS; MFPM_DEFAULT_DDS=1 keeps Fast DDS's defaults.
+# (~1.4 MB), so the mesh goes out as UDP fragments instead; a process subscribed to both
+# ~/markers and ~/joints (RViz showing both, the benchmark) then got ~/joints samples seconds
+# late (lost packets waiting for DDS's reliable repair): measured here 12 of 60 frames 1.5-2.8 s
+# late with the default, none with an 8 MB segment (room for a few people's meshes). Only the
+# node's own participant is configured, and only when the user has not configured Fast DDS;
+# MFPM_DEFAULT_DDS=1 keeps Fast DDS's defaults.
 _FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>

@@ -89,6 +89,8 @@ class Bench:
         rclpy.init(context=self.context, domain_id=self.domain)
         self.ros = rclpy.create_node("mfpm_node_bench", context=self.context)
         self.arrivals: list[float] = []          # monotonic arrival time of each ~/joints
+        self.arrival_wall_ns: list[int] = []     # the same on the wall clock (the node's clock)
+        self.raw_joints: list[bytes] = []
         self.mesh_arrivals: list[float] = []
         self._lock = threading.Lock()
         self._arrived = threading.Condition(self._lock)   # notified on every ~/joints
@@ -117,9 +119,11 @@ class Bench:
         while not self._stop.is_set():
             self.executor.spin_once(timeout_sec=0.05)
 
-    def _on_joints(self, _raw: bytes) -> None:
+    def _on_joints(self, raw: bytes) -> None:
         with self._arrived:
             self.arrivals.append(time.monotonic())
+            self.arrival_wall_ns.append(time.time_ns())
+            self.raw_joints.append(raw)       # decoded after the run (the header stamp)
             self._arrived.notify_all()
 
     def _on_diagnostics(self, msg) -> None:
@@ -198,6 +202,7 @@ class Bench:
     def steady(self, rate_hz: float, minutes: float) -> dict:
         first = self.received()
         published: list[float] = []
+        published_wall_ns: list[int] = []
         rss: list[tuple[float, float]] = [(0.0, self.rss_mb())]
         period = 1.0 / rate_hz
         count = int(round(minutes * 60.0 * rate_hz))
@@ -207,6 +212,7 @@ class Bench:
             # Build first, then stamp: latency counts from the publish call.
             msg = self.message(i)
             published.append(time.monotonic())
+            published_wall_ns.append(time.time_ns())
             self.publisher.publish(msg)
             now = time.monotonic()
             if now >= next_rss:
@@ -222,9 +228,22 @@ class Bench:
         report = dict(self.node_report)
         with self._lock:
             arrivals = self.arrivals[first:first + count]
+            arrival_wall_ns = self.arrival_wall_ns[first:first + count]
+            raws = self.raw_joints[first:first + count]
             meshes = [t for t in self.mesh_arrivals if started <= t]
         # drop_policy none, reliable: output k answers input k.
         latency_ms = (np.asarray(arrivals) - np.asarray(published)) * 1e3
+        # The split: a float32_multiarray frame is stamped when the node takes it, so
+        # publish -> receipt is DDS in and the wait for the executor, receipt -> arrival the
+        # node's queue, fit and DDS out (node and bench share the wall clock).
+        from geometry_msgs.msg import PoseArray
+        from rclpy.serialization import deserialize_message
+        receipt_ns = []
+        for raw in raws:
+            stamp = deserialize_message(raw, PoseArray).header.stamp
+            receipt_ns.append(stamp.sec * 1_000_000_000 + stamp.nanosec)
+        to_node_ms = (np.asarray(receipt_ns) - np.asarray(published_wall_ns)) / 1e6
+        in_node_ms = (np.asarray(arrival_wall_ns) - np.asarray(receipt_ns)) / 1e6
         duration = arrivals[-1] - published[0]
         return {
             "input_rate_hz": count / (publish_end - started),
@@ -232,6 +251,10 @@ class Bench:
             "frames": count,
             "latency_ms": {q: float(np.percentile(latency_ms, v)) for q, v in
                            (("p50", 50), ("p95", 95), ("p99", 99), ("max", 100))},
+            "publish_to_receipt_ms": {q: float(np.percentile(to_node_ms, v)) for q, v in
+                                      (("p50", 50), ("p95", 95), ("max", 100))},
+            "receipt_to_joints_ms": {q: float(np.percentile(in_node_ms, v)) for q, v in
+                                     (("p50", 50), ("p95", 95), ("max", 100))},
             "latency_last_minute_p50_ms": float(np.percentile(
                 latency_ms[np.asarray(published) >= publish_end - 60.0], 50)),
             "mesh_rate_hz": len(meshes) / duration if duration > 0 else 0.0,
@@ -276,6 +299,11 @@ def _report(results: dict) -> str:
         f"  latency publish -> ~/joints: p50 {lat['p50']:.1f} ms, p95 {lat['p95']:.1f} ms, "
         f"p99 {lat['p99']:.1f} ms, max {lat['max']:.1f} ms   target p50 <= 30 ms"
         f"  (last minute p50 {steady['latency_last_minute_p50_ms']:.1f} ms)",
+        "  of which publish -> node receipt: p50 {p50:.1f} p95 {p95:.1f} max {max:.1f} ms".format(
+            **steady["publish_to_receipt_ms"]) if results["input_type"] == "float32_multiarray" else
+        "  (split needs float32_multiarray input)",
+        "           receipt -> ~/joints here: p50 {p50:.1f} p95 {p95:.1f} max {max:.1f} ms".format(
+            **steady["receipt_to_joints_ms"]) if results["input_type"] == "float32_multiarray" else "",
         "  node resident memory (MB) over time (s): " + ", ".join(
             f"{t:.0f}s {mb:.0f}" for t, mb in steady["rss_mb"]),
         f"  node's own report: fit mean {steady['node_fit_ms']['mean']} ms, p95 "

@@ -14,8 +14,9 @@ setting="same-model", view_deg=None, start_ns=0, config=None, model=None) -> Syn
   ``"Rolling"``, ``"Chatting"``, ``"Sitting"``, ``"Walking"``, ``"Working"``, ``"Boxing"``,
   ``"Batting"``, ``"Crouch"``, ``"Turn right"``, ``"Running"``; case-insensitive, ``_``/``-`` for
   spaces also accepted, e.g. ``"turn_right"``) or ``"demo"`` (person 1 walks and turns around a
-  loop for the whole sequence; person 2 walks in from outside the right image border at 4 s and
-  stands chatting; further people enter 2 s apart). For an action, ``people`` > 1 puts several
+  loop for the whole sequence; person 2 starts walking in from outside the right image border at
+  4 s (in view, truncated, from about 4.8 s), stops beside the loop and stands chatting; further
+  people enter 2 s apart). For an action, ``people`` > 1 puts several
   people side by side, each with its own shape, phase, heading and head motion.
 * ``seconds``: default ``DEFAULT_SECONDS[name]`` (10 s for ``demo``); ``rate_hz`` frames/s.
 * ``layout``: ``"body25" | "coco17" | "coco18"`` (the keypoint order is
@@ -33,7 +34,8 @@ setting="same-model", view_deg=None, start_ns=0, config=None, model=None) -> Syn
   ``BodyModel`` (default: the open model, loaded once and cached, float64).
 
 ``SynthSequence`` fields: ``name, setting, layout, rate_hz, seed``, ``camera`` (true
-intrinsics, ``PinholeCamera(fx, fy, cx, cy, width, height)``), ``fit_camera`` (the intrinsics to
+intrinsics, ``PinholeCamera(fx, fy, cx, cy, width, height)`` with ``.K`` (3,3) and
+``.project(points (...,3)) -> (...,2)``; 1280 x 720, f = 900 px by default), ``fit_camera`` (the intrinsics to
 give the fitter / publish as ``CameraInfo``; equal to ``camera`` in same-model), ``people``
 (list of ``PersonInfo(track_id, betas (10,), enter_s, action)``), ``frames`` (list of
 ``SynthFrame``), ``faces`` (F,3) and ``vertices(i) -> list[(V,3)]`` (the true meshes of frame i,
@@ -71,6 +73,23 @@ Turn right turns on the spot, Forward steps forward and back. Interpretations (t
 only the names; MPI-INF-3DHP's clips are not available): Forward = step and reach forward,
 Rolling = arm circles with a rolling torso, Working = bent over a workbench, Batting = a
 baseball swing, Crouch = squat down and up.
+
+Detector corruption (``CorruptionConfig``)
+------------------------------------------
+Per keypoint: a difficulty d ~ Beta(2, 5); Gaussian noise with sd ``noise_px * H / 1000 *
+(0.6 + 1.6 d)`` (5 px at 1000 px image height by default); confidence ``0.95 - 0.6 d`` (+-0.03)
+so low confidence goes with large error; 1 % outliers (a 20-60 px jump, confidence <= 0.6); 3 %
+random misses. Self-occlusion: face points on the far side of the head (eyes and nose once the
+face turns > ~100 deg away, an ear once the head is turned past it) and limb points behind the
+torso's 2D outline are missed with probability 0.6, else reported with 0.4 x confidence and
+2 x noise. Per person-frame, 2 % left/right swaps of one limb group (arms, legs with feet, or
+eyes + ears). Points outside the image (or behind the camera) are missing.
+
+Not modelled: image evidence of any kind, detector errors correlated over time or between
+joints beyond the swaps, systematic detector biases other than the mismatch offsets, people
+occluding each other or objects occluding people, lens distortion, motion blur, clothing, and
+real motion-capture statistics (the motions are eleven keyframed templates with random
+variation).
 """
 
 from __future__ import annotations

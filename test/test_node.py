@@ -117,6 +117,26 @@ def test_launch_file_is_valid_python_with_the_launch_entry_point():
     assert 'executable="mfpm_node"' in source and 'name="mfpm"' in source
 
 
+def test_fast_dds_profile_only_when_the_user_has_none(monkeypatch):
+    import xml.etree.ElementTree as ElementTree
+
+    from mfpm_ros import node as node_module
+
+    for name in node_module._DDS_SETTINGS + ("RMW_IMPLEMENTATION",):
+        monkeypatch.delenv(name, raising=False)
+    path = node_module._configure_fast_dds()
+    try:
+        assert path and ElementTree.parse(path).getroot().tag.endswith("profiles")
+        assert node_module.os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == path
+    finally:
+        node_module.os.unlink(path)
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", "/users/own.xml")
+    assert node_module._configure_fast_dds() is None
+    monkeypatch.delenv("FASTRTPS_DEFAULT_PROFILES_FILE")
+    monkeypatch.setenv("RMW_IMPLEMENTATION", "rmw_cyclonedds_cpp")
+    assert node_module._configure_fast_dds() is None
+
+
 def test_params_file_loads(nodes):
     """The float node was started with --params-file config/mfpm.yaml (plus -p overrides)."""
     from mfpm_ros.node import parameter_specs
