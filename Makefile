@@ -30,7 +30,7 @@ open-model: venv
 	ANNY_CACHE_DIR=$${ANNY_CACHE_DIR:-$(CURDIR)/.cache/anny} $(PY) -m mfpm_ros.open_model_build -o mfpm_ros/data/open_body_neutral.npz
 
 bench: venv
-	$(PY) -m mfpm_ros.bench --setting both --json docs/bench/results.json --plots docs/bench
+	$(PY) -m mfpm_ros.bench --setting both --json docs/bench/results.json --plots docs/bench --markdown docs/bench/results.md
 
 bench-quick: venv
 	$(PY) -m mfpm_ros.bench --quick --setting both --json out/bench-quick.json --plots out/bench-quick
