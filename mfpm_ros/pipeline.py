@@ -130,6 +130,7 @@ class Pipeline:
         self.stats = PipelineStats()
         self._camera_info = None        # Intrinsics from the latest CameraInfo, if any
         self._last_mesh_stamp_ns: int | None = None
+        self._next_mesh_ns = 0.0
         self._rejected_at_last_report = 0
         self._load_model()
 
@@ -180,12 +181,23 @@ class Pipeline:
 
     def _mesh_due(self, stamp_ns: int) -> bool:
         """The mesh is rebuilt at mesh_rate_hz of *stamp* time, so a replay is deterministic and
-        the costly mesh never caps the joint rate; a stamp going backwards restarts the clock."""
+        the costly mesh never caps the joint rate; a stamp going backwards restarts the clock.
+        Mesh frames follow a fixed schedule (the next due time advances by one period) with a
+        2 % tolerance, so 30 Hz input gives exactly 10 Hz, not 7.5 Hz from rounding."""
         s = self.settings
         if not s.publish_mesh or s.mesh_rate_hz <= 0:
             return False
-        last = self._last_mesh_stamp_ns
-        return last is None or stamp_ns < last or stamp_ns - last >= 1e9 / s.mesh_rate_hz
+        last, due = self._last_mesh_stamp_ns, self._next_mesh_ns
+        period = 1e9 / s.mesh_rate_hz
+        return last is None or stamp_ns < last or stamp_ns >= due - 0.02 * period
+
+    def _mesh_sent(self, stamp_ns: int) -> None:
+        period = 1e9 / self.settings.mesh_rate_hz
+        due = self._next_mesh_ns
+        on_schedule = self._last_mesh_stamp_ns is not None and stamp_ns >= self._last_mesh_stamp_ns \
+            and stamp_ns - due < period
+        self._next_mesh_ns = due + period if on_schedule else stamp_ns + period
+        self._last_mesh_stamp_ns = stamp_ns
 
     def process(self, msg, receipt_stamp_ns: int) -> FrameOutput:
         """Fits one keypoint message. Raises AdapterError (after counting it) when malformed."""
@@ -210,7 +222,7 @@ class Pipeline:
                                     with_vertices=with_mesh)
         fit_ms = (time.perf_counter() - started) * 1e3
         if with_mesh:
-            self._last_mesh_stamp_ns = stamp_ns
+            self._mesh_sent(stamp_ns)
 
         # What the builders publish (fitted, all finite) is what the counters count.
         published = outputs.publishable(results)
