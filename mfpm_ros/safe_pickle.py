@@ -159,6 +159,14 @@ def _codecs_encode(text, encoding):
     return text.encode("latin1")
 
 
+def _make_bytes(*args):
+    """``bytes()``: how Python 3 pickles an empty ``bytes`` at protocol < 3 (an empty array's
+    data). Only the empty call is admitted."""
+    if args:
+        raise UnsafePickleError("bytes(...) with arguments (only bytes() is admitted)")
+    return b""
+
+
 def _copyreg_reconstructor(cls, base, state):
     """``copy_reg._reconstructor(cls, object, None)``: how protocols 0 and 1 create plain
     objects. Admitted only for the stand-in classes on base ``object``."""
@@ -204,12 +212,13 @@ for _module in ("__builtin__", "builtins"):
     _ALLOWED_GLOBALS[(_module, "set")] = _make_set
     _ALLOWED_GLOBALS[(_module, "frozenset")] = _make_frozenset
     _ALLOWED_GLOBALS[(_module, "object")] = object
+    _ALLOWED_GLOBALS[(_module, "bytes")] = _make_bytes
 _ALLOWED_GLOBALS[("_codecs", "encode")] = _codecs_encode
 
 # What REDUCE may call, by identity.
 _CALLABLE = frozenset(id(f) for f in (
     _reconstruct_ndarray, _make_scalar, _frombuffer, _make_dtype, _codecs_encode,
-    _copyreg_reconstructor, _make_set, _make_frozenset))
+    _copyreg_reconstructor, _make_set, _make_frozenset, _make_bytes))
 
 
 class _RestrictedUnpickler(pickle._Unpickler):  # noqa: SLF001 - the pure-Python one, on purpose

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import ros_harness  # noqa: E402
 from ros_harness import DomainLease, RosProcess, TestNode  # noqa: E402
 
 
@@ -47,6 +48,7 @@ def ros_process(ros_domain):
 
 
 def pytest_sessionfinish(session, exitstatus):
+    ros_harness.stop_all()
     if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
         reporter = session.config.pluginmanager.get_plugin("terminalreporter")
         skipped = len(reporter.stats.get("skipped", [])) if reporter else 0

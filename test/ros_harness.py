@@ -8,6 +8,7 @@ it; `TestNode` is this process's side: an rclpy context of its own, spun in a th
 """
 from __future__ import annotations
 
+import atexit
 import os
 import sys
 import tempfile
@@ -39,6 +40,21 @@ def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str, poll_s
         time.sleep(poll_s)
 
 
+# Every child started by the harness: children run in sessions of their own (so a Ctrl-C in
+# the terminal reaches them only through stop()), and stop_all() at the end of the session ends
+# any that a failing or interrupted test left behind.
+STARTED: list["RosProcess"] = []
+
+
+def stop_all() -> None:
+    for process in STARTED:
+        if process.running():
+            process.stop(timeout_s=5.0)
+
+
+atexit.register(stop_all)
+
+
 class RosProcess(live_run.Child):
     """A child process on the test domain (the demo's and soak's process wrapper); its output
     goes to a file so pipes never fill up, and `stop()` always ends it."""
@@ -48,6 +64,7 @@ class RosProcess(live_run.Child):
         log_dir = tempfile.mkdtemp(prefix="mfpm_proc_")
         super().__init__(Path(command[0]).name, list(command), ros_environment(domain_id, env),
                          Path(log_dir), cwd=cwd)
+        STARTED.append(self)
 
     def assert_running(self) -> None:
         self.check()

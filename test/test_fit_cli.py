@@ -116,3 +116,20 @@ def test_unusable_model_and_missing_file(tmp_path):
         lines = proc.stderr.strip().splitlines()
         assert lines and str(name) in lines[-1] and "Traceback" not in proc.stderr
         assert sum("error" in line for line in lines) == 1
+
+
+@pytest.mark.parametrize("means_shape, problem", [((8, 60), "means"), ((0, 69), "means")])
+def test_gmm_file_of_the_wrong_size(tmp_path, means_shape, problem):
+    """A GMM pickle in SMPLify's layout but of the wrong size: one error naming the file."""
+    import pickle
+
+    k = max(means_shape[0], 1)
+    gmm = tmp_path / "gmm_08.pkl"
+    gmm.write_bytes(pickle.dumps({"means": np.zeros(means_shape),
+                                  "covars": np.tile(np.eye(69), (k, 1, 1)),
+                                  "weights": np.full(k, 1.0 / k)}, protocol=2))
+    frame = openpose_json(tmp_path / "f.json", [detections(person_params(FRONT_POSE))])
+    proc = run_cli(frame, "--gmm", gmm)
+    assert proc.returncode != 0 and proc.stdout == "" and "Traceback" not in proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert str(gmm) in last and problem in last and "shape" in last
