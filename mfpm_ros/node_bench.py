@@ -137,22 +137,10 @@ class Bench:
     def message(self, index: int):
         """Frame `index` of the loop, as the node's input type, stamped now."""
         keypoints = self.keypoints[index % len(self.keypoints)]
-        if self.msg_type.__name__ == "Float32MultiArray":
-            from std_msgs.msg import Float32MultiArray, MultiArrayDimension
-            msg = Float32MultiArray()
-            p, k, _ = keypoints.shape
-            msg.layout.dim = [MultiArrayDimension(label="person", size=p, stride=p * k * 3),
-                              MultiArrayDimension(label="keypoint", size=k, stride=k * 3),
-                              MultiArrayDimension(label="channel", size=3, stride=3)]
-            msg.data = keypoints.astype(np.float32).reshape(-1).tolist()
-            return msg
-        from geometry_msgs.msg import Point, Pose, PoseArray
-        msg = PoseArray()
-        msg.header.stamp = self.ros.get_clock().now().to_msg()
-        msg.header.frame_id = "camera"
-        msg.poses = [Pose(position=Point(x=float(x), y=float(y), z=float(c)))
-                     for x, y, c in keypoints.reshape(-1, 3)]
-        return msg
+        from msg_adapters.encoders import keypoint_message
+
+        input_type = "float32_multiarray" if self.msg_type.__name__ == "Float32MultiArray" else "pose_array"
+        return keypoint_message(input_type, keypoints, self.ros.get_clock().now().nanoseconds)
 
     def wait(self, predicate, timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s

@@ -7,6 +7,8 @@ types, whose packages may not be installed, as plain dicts that an MCAP writer e
 """
 from __future__ import annotations
 
+import array
+
 import numpy as np
 
 CAMERA_FRAME = "camera"
@@ -57,7 +59,9 @@ def keypoint_message(input_type: str, keypoints: np.ndarray, stamp_ns: int, *,
             MultiArrayDimension(label="keypoint", size=count, stride=count * 3),
             MultiArrayDimension(label="channel", size=3, stride=3)]
         msg.layout.data_offset = 0
-        msg.data = keypoints.astype(np.float32).reshape(-1).tolist()
+        # array('f') is what the generated class stores; building it from bytes skips a
+        # Python float per value.
+        msg.data = array.array("f", keypoints.astype(np.float32).tobytes())
         return msg
     if input_type == "pose_array":
         from geometry_msgs.msg import Point, Pose, PoseArray

@@ -3,7 +3,7 @@ mfpm_node as a separate process, building keypoint messages from a synthetic seq
 to the node's parameter services and reading its outputs. Real rclpy and DDS throughout."""
 from __future__ import annotations
 
-import array
+import contextlib
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -232,29 +232,21 @@ def sequence(people: int = 1, seconds: float = 2.0, rate_hz: float = 30.0, layou
 
 
 def float32_message(keypoints: np.ndarray, labels=("person", "keypoint", "channel")):
-    """std_msgs/Float32MultiArray from (P, K, 3) keypoints, layout.dim = (P, K, 3)."""
-    from std_msgs.msg import Float32MultiArray, MultiArrayDimension
+    """std_msgs/Float32MultiArray from (P, K, 3) keypoints (msg_adapters.encoders), with the
+    dims relabelled when a test wants wrong labels."""
+    from msg_adapters.encoders import keypoint_message
 
-    people, count, channels = keypoints.shape
-    msg = Float32MultiArray()
-    sizes = (people, count, channels)
-    strides = (people * count * channels, count * channels, channels)
-    msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=stride)
-                      for label, size, stride in zip(labels, sizes, strides)]
-    msg.data = array.array("f", np.asarray(keypoints, dtype=np.float32).tobytes())
+    msg = keypoint_message("float32_multiarray", keypoints, 0)
+    for dim, label in zip(msg.layout.dim, labels):
+        dim.label = label
     return msg
 
 
 def pose_array_message(keypoints: np.ndarray, stamp: int, frame_id: str):
     """geometry_msgs/PoseArray: P*K poses person-major, position = (x px, y px, confidence)."""
-    from geometry_msgs.msg import Point, Pose, PoseArray
+    from msg_adapters.encoders import keypoint_message
 
-    msg = PoseArray()
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp), 1_000_000_000)
-    msg.header.frame_id = frame_id
-    msg.poses = [Pose(position=Point(x=float(x), y=float(y), z=float(c)))
-                 for x, y, c in np.asarray(keypoints, dtype=np.float64).reshape(-1, 3)]
-    return msg
+    return keypoint_message("pose_array", keypoints, stamp, frame_id=frame_id)
 
 
 def malformed_float32_messages() -> dict[str, object]:
@@ -325,3 +317,27 @@ def process_rss_mb(pid: int) -> float:
     import psutil
 
     return psutil.Process(pid).memory_info().rss / 2**20
+
+
+@contextlib.contextmanager
+def started_nodes(ros: TestNode, domain_id: int, specs: dict):
+    """Starts mfpm_node processes together (their model loads overlap) and waits until each is
+    reachable; stops them all at the end and shows the log of any that failed.
+    specs: key -> (namespace, input msg type, parameters, extra --ros-args)."""
+    started = {}
+    try:
+        for key, (namespace, msg_type, parameters, ros_args) in specs.items():
+            command = node_command(namespace, {**CAMERA_PARAMETERS, **parameters})
+            # --params-file must follow --ros-args; -p values given after it win.
+            at = command.index("--ros-args") + 1
+            command[at:at] = ros_args
+            started[key] = NodeUnderTest(RosProcess(command, domain_id), ros, namespace, msg_type)
+        for node in started.values():
+            node.wait_ready()
+        yield started
+    finally:
+        for node in started.values():
+            code = node.process.stop()
+            output = node.process.output()
+            if code != 0 or "Traceback" in output:
+                print(f"--- {node.fqn} exited {code}:\n{output[-4000:]}")

@@ -21,6 +21,7 @@ import yaml
 from mfpm_ros.metrics import pa_mpjpe
 
 from node_helpers import (CAMERA_PARAMETERS, NodeUnderTest, all_finite, float32_message,
+                          started_nodes,
                           joints_array, malformed_float32_messages, marker_ids,
                           marker_namespaces, nan_float32_message, node_command,
                           pose_array_message, sequence, stamp_ns)
@@ -64,22 +65,8 @@ def nodes(ros, ros_domain):
         "pose": ("/pose", PoseArray, {"input_type": "pose_array", "drop_policy": "none"}, []),
         "latest": ("/latest", PoseArray, {"input_type": "pose_array", "drop_policy": "latest"}, []),
     }
-    started = {}
-    try:
-        for key, (namespace, msg_type, parameters, ros_args) in specs.items():
-            command = node_command(namespace, {**CAMERA_PARAMETERS, **parameters})
-            # --params-file must follow --ros-args; -p values given after it win.
-            at = command.index("--ros-args") + 1
-            command[at:at] = ros_args
-            started[key] = NodeUnderTest(RosProcess(command, ros_domain), ros, namespace, msg_type)
-        for node in started.values():
-            node.wait_ready()
+    with started_nodes(ros, ros_domain, specs) as started:
         yield started
-    finally:
-        for node in started.values():
-            code = node.process.stop()
-            if code != 0:
-                print(f"--- {node.fqn} exited {code}:\n{node.process.log_path.read_text(errors='replace')[-4000:]}")
 
 
 def _fit_and_collect(node: NodeUnderTest, messages, *, gap_s: float = 0.0) -> list[tuple]:

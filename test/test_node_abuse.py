@@ -15,11 +15,11 @@ import time
 
 import pytest
 
-from node_helpers import (CAMERA_PARAMETERS, NodeUnderTest, all_finite, float32_message,
+from node_helpers import (all_finite, float32_message, started_nodes,
                           malformed_float32_messages, marker_ids,
-                          marker_namespaces, node_command, pose_array_message,
+                          marker_namespaces, pose_array_message,
                           process_rss_mb, sequence, stamp_ns)
-from ros_harness import RosProcess, TestNode, wait_until
+from ros_harness import TestNode, wait_until
 
 pytestmark = pytest.mark.timeout(900)
 
@@ -43,20 +43,8 @@ def nodes(ros, ros_domain):
         "overload": ("/overload", PoseArray, {"input_type": "pose_array", "drop_policy": "latest"}),
         "abuse": ("/abuse", PoseArray, {"input_type": "pose_array", "drop_policy": "none"}),
     }
-    started = {}
-    try:
-        for key, (namespace, msg_type, parameters) in specs.items():
-            process = RosProcess(node_command(namespace, {**CAMERA_PARAMETERS, **parameters}), ros_domain)
-            started[key] = NodeUnderTest(process, ros, namespace, msg_type)
-        for node in started.values():
-            node.wait_ready()
+    with started_nodes(ros, ros_domain, {key: (*spec, []) for key, spec in specs.items()}) as started:
         yield started
-    finally:
-        for node in started.values():
-            code = node.process.stop()
-            output = node.process.log_path.read_text(errors="replace")
-            if code != 0 or "Traceback" in output:
-                print(f"--- {node.fqn} exited {code}:\n{output[-4000:]}")
 
 
 def _pose_frames(count: int, first_stamp: int, period_ns: int = 33_333_333):
