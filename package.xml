@@ -26,6 +26,7 @@
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
   <!-- torch, smplx and mcap have no rosdep keys on Jazzy: `make venv` (or pip with
        requirements.txt) installs them; see README "In a ROS 2 workspace". -->
 
