@@ -90,8 +90,8 @@ def summary(bag: Path, recorded: Path, published: dict) -> tuple[str, object]:
     diagnostics = node_diagnostics(recorded)
     lines = [
         f"frames in:  {published.get('/keypoints', 0)} published to /keypoints "
-        f"(the node fitted {diagnostics.get('frames_fitted', '?')}, dropped "
-        f"{diagnostics.get('dropped', '?')}, rejected {diagnostics.get('rejected', '?')})",
+        f"(node's last 1 Hz /diagnostics: {diagnostics.get('frames_fitted', '?')} fitted, "
+        f"{diagnostics.get('dropped', '?')} dropped, {diagnostics.get('rejected', '?')} rejected)",
         f"frames out: {len(outputs)} on /mfpm/joints at {rate:.1f} Hz",
         f"latency:    node receipt -> joints delivered p50 {np.percentile(lat, 50):.1f} ms, "
         f"p95 {np.percentile(lat, 95):.1f} ms; fit mean "
