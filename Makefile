@@ -23,23 +23,23 @@ test: venv
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 demo: venv
-	$(PY) -m mfpm_ros.demo
+	$(PY) -m mfpm_ros.tools.demo
 
 # Anny's first model construction takes about a minute; it is cached where the tests cache it.
 open-model: venv
-	ANNY_CACHE_DIR=$${ANNY_CACHE_DIR:-$(CURDIR)/.cache/anny} $(PY) -m mfpm_ros.open_model_build -o mfpm_ros/data/open_body_neutral.npz
+	ANNY_CACHE_DIR=$${ANNY_CACHE_DIR:-$(CURDIR)/.cache/anny} $(PY) -m mfpm_ros.model.open_model_build -o mfpm_ros/data/open_body_neutral.npz
 
 bench: venv
-	$(PY) -m mfpm_ros.bench --setting both --json docs/bench/results.json --plots docs/bench --markdown docs/bench/results.md
+	$(PY) -m mfpm_ros.bench.cli --setting both --json docs/bench/results.json --plots docs/bench --markdown docs/bench/results.md
 
 bench-quick: venv
-	$(PY) -m mfpm_ros.bench --quick --setting both --json out/bench-quick.json --plots out/bench-quick
+	$(PY) -m mfpm_ros.bench.cli --quick --setting both --json out/bench-quick.json --plots out/bench-quick
 
 node-bench: venv
-	$(PY) -m mfpm_ros.node_bench
+	$(PY) -m mfpm_ros.bench.node_bench
 
 soak: venv
-	$(PY) -m mfpm_ros.soak --minutes $(or $(MINUTES),30)
+	$(PY) -m mfpm_ros.bags.soak --minutes $(or $(MINUTES),30)
 
 clean:
 	rm -rf out build install log .pytest_cache

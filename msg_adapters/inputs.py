@@ -28,7 +28,7 @@ import numpy as np
 LAYOUT_SIZES: dict[str, int] = {"body25": 25, "coco17": 17, "coco18": 18}
 
 # Our coco18 order: OpenPose's COCO-18 output order (OpenPose doc/output.md), so OpenPose
-# detectors' arrays need no reordering. Must equal mfpm_ros.keypoints.LAYOUTS['coco18']
+# detectors' arrays need no reordering. Must equal mfpm_ros.model.keypoints.LAYOUTS['coco18']
 # (test_adapters checks it when that module exists).
 COCO18_NAMES: tuple[str, ...] = (
     "nose", "neck",

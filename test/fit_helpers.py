@@ -11,11 +11,11 @@ import math
 import numpy as np
 import torch
 
-from mfpm_ros.body_model import SMPL_JOINT_NAMES, load_body_model
+from mfpm_ros.model.body_model import SMPL_JOINT_NAMES, load_body_model
 from mfpm_ros.fitting import Camera
 from mfpm_ros.fitting.priors import neutral_pose_rad
 from mfpm_ros.fitting.rotations import matrix_to_aa, rot_x, rot_y
-from mfpm_ros.keypoints import LAYOUTS, keypoint_regressor
+from mfpm_ros.model.keypoints import LAYOUTS, keypoint_regressor
 
 CAMERA = Camera.from_image(1280, 720, 900.0)
 BODY25 = LAYOUTS["body25"]
@@ -95,14 +95,14 @@ def detections(params: np.ndarray, layout: str = "body25", camera: Camera = CAME
 def facing_yaw_deg(joints3d: np.ndarray) -> float:
     """Yaw of the torso's forward vector about the camera's vertical axis (0 = towards the
     camera, +90 = image-right), from BODY_25 joints."""
-    from mfpm_ros.metrics import facing_direction
+    from mfpm_ros.bench.metrics import facing_direction
     f = facing_direction(joints3d)
     return math.degrees(math.atan2(f[0], -f[2]))
 
 
 def head_yaw_deg(joints3d: np.ndarray) -> float:
     """Yaw of the head's forward vector (from nose, eyes, ears) about the camera's vertical."""
-    from mfpm_ros.metrics import head_direction
+    from mfpm_ros.bench.metrics import head_direction
     f = head_direction(joints3d)
     return math.degrees(math.atan2(f[0], -f[2]))
 
@@ -112,7 +112,7 @@ def angle_diff_deg(a: float, b: float) -> float:
 
 
 def assert_all_finite(result) -> None:
-    """Every output field of a FitResult is finite (issue 8: never NaN in a message)."""
+    """Every output field of a FitResult is finite (never a NaN in a published message)."""
     for name in ("betas", "global_orient", "body_pose", "transl", "joints3d", "joint_rotations"):
         value = np.asarray(getattr(result, name), dtype=np.float64)
         assert np.isfinite(value).all(), f"{name} not finite: {value}"

@@ -18,7 +18,7 @@ NODE_START_TIMEOUT_S = 180.0
 # One fit is tens of ms; this only bounds a broken node's test, it is not a performance limit.
 OUTPUT_TIMEOUT_S = 60.0
 
-# The synthetic camera (mfpm_ros.synth.SceneConfig): 1280x720, f = 900 px, principal point at
+# The synthetic camera (mfpm_ros.bench.synth.SceneConfig): 1280x720, f = 900 px, principal point at
 # the centre, so the node's own parameters describe it exactly (no CameraInfo needed).
 CAMERA_PARAMETERS = {"focal_length_px": 900.0, "image_width": 1280, "image_height": 720}
 
@@ -26,7 +26,7 @@ CAMERA_PARAMETERS = {"focal_length_px": 900.0, "image_width": 1280, "image_heigh
 def node_command(namespace: str, parameters: dict, extra: Sequence[str] = ()) -> list[str]:
     """mfpm_node in `namespace`, its /diagnostics remapped into the namespace so several test
     nodes on one domain never mix their counters."""
-    command = [PYTHON, "-m", "mfpm_ros.node", *extra, "--ros-args"]
+    command = [PYTHON, "-m", "mfpm_ros.ros.node", *extra, "--ros-args"]
     if namespace:   # "" = the root namespace (/mfpm, /diagnostics)
         command += ["-r", f"__ns:={namespace}", "-r", f"/diagnostics:={namespace}/diagnostics"]
     for name, value in parameters.items():
@@ -223,7 +223,7 @@ def sequence(people: int = 1, seconds: float = 2.0, rate_hz: float = 30.0, layou
              name: str = "Chatting", view_deg: float = 20.0, start_ns: int = 1_000_000_000_000):
     """A synthetic sequence from the real (shipped open) model with exact keypoints: the fitter
     is told the true camera, so its 3D joints can be compared with the generating truth."""
-    from mfpm_ros.synth import CorruptionConfig, SynthConfig, make_sequence
+    from mfpm_ros.bench.synth import CorruptionConfig, SynthConfig, make_sequence
 
     config = SynthConfig(corruption=CorruptionConfig(enabled=False))
     return make_sequence(name, people=people, seconds=seconds, rate_hz=rate_hz, layout=layout,

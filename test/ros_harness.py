@@ -1,7 +1,7 @@
 """Topic-level test harness: real rclpy, real DDS, separate processes on localhost.
 
 Each test run takes a ROS domain of its own (a lock file per domain id, shared with the demo and
-the soak through mfpm_ros.live_run) so parallel runs on one machine never hear each other, and
+the soak through mfpm_ros.ros.processes) so parallel runs on one machine never hear each other, and
 discovery is limited to localhost. `RosProcess` starts a
 command (the node, a player, a publisher script), keeps its output in a file and always stops
 it; `TestNode` is this process's side: an rclpy context of its own, spun in a thread.
@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from mfpm_ros import live_run
-from mfpm_ros.live_run import DomainLease  # noqa: F401  (re-exported for the fixtures)
+from mfpm_ros.ros.processes import DomainLease  # noqa: F401  (re-exported for the fixtures)
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable

@@ -571,7 +571,7 @@ def test_msg_adapters_imports_neither_rclpy_nor_torch():
 
 
 def test_layouts_agree_with_mfpm_ros_keypoints():
-    keypoints = pytest.importorskip("mfpm_ros.keypoints")
+    keypoints = pytest.importorskip("mfpm_ros.model.keypoints")
     assert {name: len(names) for name, names in keypoints.LAYOUTS.items()
             if name in LAYOUT_SIZES} == LAYOUT_SIZES
     assert tuple(keypoints.LAYOUTS["coco18"]) == COCO18_NAMES

@@ -1,4 +1,4 @@
-"""Property-based tests of every input adapter (issue 8, item 1).
+"""Property-based tests of every input adapter.
 
 For random messages of every input type, with random sizes and layouts, NaN/inf, negative or >1
 confidences, huge coordinates, keypoint counts matching no layout, empty arrays, missing or extra

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from mfpm_ros.bag_io import MCAP_MAGIC, BagError, BagWriter, open_bag
-from mfpm_ros.make_bag import make_bag
+from mfpm_ros.bags.mcap_io import MCAP_MAGIC, BagError, BagWriter, open_bag
+from mfpm_ros.bags.make_bag import make_bag
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -105,7 +105,7 @@ def test_not_mcap_missing_empty_and_directory(tmp_path):
     text = tmp_path / "text.mcap"
     text.write_text("hello, this is not a bag\n")
     _expect_bag_error(text, "not an MCAP file")
-    _expect_bag_error(tmp_path / "missing.mcap", "no such file")
+    _expect_bag_error(tmp_path / "missing.mcap", "no such MCAP file")
     empty = tmp_path / "empty.mcap"
     empty.write_bytes(b"")
     _expect_bag_error(empty, "empty")
@@ -134,7 +134,7 @@ def _bad_inputs(small_bag: Path, where: Path) -> dict[str, tuple[Path, str]]:
     empty = where / "empty.mcap"
     empty.write_bytes(b"")
     cases.update({"random": (noise, "not an MCAP file"), "empty": (empty, "empty"),
-                  "missing": (where / "missing.mcap", "no such file")})
+                  "missing": (where / "missing.mcap", "no such MCAP file")})
     return cases
 
 
@@ -154,24 +154,24 @@ def test_replay_refuses_bad_bags_and_writes_nothing(small_bag, tmp_path, case):
     path, word = _bad_inputs(small_bag, inputs)[case]
     out_dir = tmp_path / "out"
     out_dir.mkdir()
-    done = _run("mfpm_ros.replay", str(path), "-o", str(out_dir / "fit.mcap"))
+    done = _run("mfpm_ros.bags.replay", str(path), "-o", str(out_dir / "fit.mcap"))
     _assert_one_clear_line(done, "mfpm_replay", path, word)
     assert list(out_dir.iterdir()) == []          # no output, no temporary file
 
 
 def test_replay_names_the_topics_a_bag_has(small_bag, tmp_path):
     out = tmp_path / "fit.mcap"
-    done = _run("mfpm_ros.replay", str(small_bag), "-o", str(out), "--input-topic", "/detections")
+    done = _run("mfpm_ros.bags.replay", str(small_bag), "-o", str(out), "--input-topic", "/detections")
     _assert_one_clear_line(done, "mfpm_replay", small_bag, "/detections")
     assert "/keypoints (std_msgs/msg/Float32MultiArray)" in done.stderr
-    done = _run("mfpm_ros.replay", str(small_bag), "-o", str(out), "--camera-info-topic", "/cam")
+    done = _run("mfpm_ros.bags.replay", str(small_bag), "-o", str(out), "--camera-info-topic", "/cam")
     _assert_one_clear_line(done, "mfpm_replay", small_bag, "/cam")
-    done = _run("mfpm_ros.replay", str(small_bag), "-o", str(out), "--input-type", "yolo")
+    done = _run("mfpm_ros.bags.replay", str(small_bag), "-o", str(out), "--input-type", "yolo")
     _assert_one_clear_line(done, "mfpm_replay", small_bag, "yolo_msgs/msg/DetectionArray")
     assert list(tmp_path.iterdir()) == []
 
 
 def test_play_refuses_bad_bags(small_bag, tmp_path):
     for path, word in _bad_inputs(small_bag, tmp_path).values():
-        done = _run("mfpm_ros.play_record", "play", str(path))
+        done = _run("mfpm_ros.bags.play_record", "play", str(path))
         _assert_one_clear_line(done, "mfpm_play", path, word)

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mfpm_ros.bag_io import BagError, BagWriter, open_bag
-from mfpm_ros.make_bag import (TOPIC_CAMERA_INFO, TOPIC_GT_JOINTS, TOPIC_GT_SMPL,
+from mfpm_ros.bags.mcap_io import BagError, BagWriter, open_bag
+from mfpm_ros.bags.make_bag import (TOPIC_CAMERA_INFO, TOPIC_GT_JOINTS, TOPIC_GT_SMPL,
                                TOPIC_KEYPOINTS, make_bag)
 from msg_adapters.encoders import YOLO_KEYPOINT_THRESHOLD
 
@@ -171,8 +171,8 @@ def test_demo_bag_holds_the_demo():
 def test_make_bag_messages_carry_the_synth_sequence(tmp_path, input_type):
     """What the adapter reads back from each /keypoints message is the generator's frame."""
     from msg_adapters.inputs import to_frame
-    from mfpm_ros.make_bag import check_layout
-    from mfpm_ros.synth import make_sequence
+    from mfpm_ros.bags.make_bag import check_layout
+    from mfpm_ros.bench.synth import make_sequence
 
     people = 1 if input_type == "hri_skeleton2d" else 2
     out = tmp_path / f"{input_type}.mcap"
@@ -222,7 +222,7 @@ def test_make_bag_is_reproducible(tmp_path):
 ])
 def test_make_bag_refuses_inconsistent_options(tmp_path, arguments, problem):
     out = tmp_path / "x.mcap"
-    command = [sys.executable, "-m", "mfpm_ros.make_bag", "--sequence", "Walking", "--seconds",
+    command = [sys.executable, "-m", "mfpm_ros.bags.make_bag", "--sequence", "Walking", "--seconds",
                "0.2", "-o", str(out)] + arguments
     done = subprocess.run(command, capture_output=True, text=True, cwd=REPO, timeout=300)
     assert done.returncode == 1, done.stderr
@@ -324,7 +324,7 @@ def test_readme_commands_remake_the_committed_bags(tmp_path):
     """The commands in bags/README.md, run again, give the committed bags: same topics, times
     and structure, numbers equal to float noise (another CPU may round the last bit of a
     torch/BLAS result differently). Fails when the generator changed: rerun the commands."""
-    from mfpm_ros.make_bag import main
+    from mfpm_ros.bags.make_bag import main
 
     commands = _readme_commands()
     assert set(commands) == set(COMMITTED)

@@ -1,4 +1,4 @@
-"""mfpm_bench end to end on a tiny subset: the JSON contract of issue 5 and the plots."""
+"""mfpm_bench end to end on a tiny subset: the JSON keys users and tools read, and the plots."""
 
 import json
 import math
@@ -16,7 +16,7 @@ def bench_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
     js, plots = out / "r.json", out / "plots"
     # --quick with a subset: one action, two evaluation frames (a front-ish and a back-ish clip).
-    cmd = [sys.executable, "-m", "mfpm_ros.bench", "--quick", "--setting", "both",
+    cmd = [sys.executable, "-m", "mfpm_ros.bench.cli", "--quick", "--setting", "both",
            "--actions", "Walking", "--frames", "2", "--json", str(js), "--plots", str(plots)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -61,7 +61,7 @@ def test_tables_and_plots(bench_run):
 
 
 def test_bad_arguments_exit_cleanly():
-    proc = subprocess.run([sys.executable, "-m", "mfpm_ros.bench", "--actions", "Juggling"],
+    proc = subprocess.run([sys.executable, "-m", "mfpm_ros.bench.cli", "--actions", "Juggling"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "unknown sequence 'Juggling'" in proc.stderr
     assert "Traceback" not in proc.stderr

@@ -22,10 +22,10 @@ import scipy.sparse as sp
 import smplx
 import torch
 
-from mfpm_ros.body_model import (
+from mfpm_ros.model.body_model import (
     LANDMARK_NAMES, OPEN_MODEL, SMPL_JOINT_NAMES, SMPL_LANDMARK_VERTICES, SMPL_PARENTS,
     SMPLX_LANDMARK_VERTICES, BodyModel, ModelFileError, load_body_model, open_model_path)
-from mfpm_ros.safe_pickle import UnsafePickleError, safe_load_pickle
+from mfpm_ros.model.safe_pickle import UnsafePickleError, safe_load_pickle
 
 # ---------------------------------------------------------------------------------------------
 # Synthetic SMPL-family arrays

@@ -10,18 +10,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from shared_data import shared_path
 from fit_helpers import BODY_JOINTS, FRONT_POSE, WALK_POSE, detections, keypoints_3d, person_params
-from mfpm_ros.metrics import pa_mpjpe
+from mfpm_ros.bench.metrics import pa_mpjpe
 
 ROOT = Path(__file__).resolve().parents[1]
-LSP = Path("/work/shared/real/lsp_im1010_openpose.json")
+LSP = "real/lsp_im1010_openpose.json"     # under ../shared (see shared_data.py)
 KEYS = {"fitted", "reason", "betas", "global_orient", "body_pose", "transl", "joints3d", "energy",
         "timing_ms"}
 
 
 def run_cli(*args, timeout=180):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "mfpm_ros.fit_cli", *map(str, args)],
+    return subprocess.run([sys.executable, "-m", "mfpm_ros.tools.fit", *map(str, args)],
                           capture_output=True, text=True, timeout=timeout, env=env, cwd=ROOT)
 
 
@@ -72,9 +73,9 @@ def test_coco17_frame_and_zero_people(tmp_path):
     assert json.loads(proc.stdout) == {"people": []}
 
 
-@pytest.mark.skipif(not LSP.exists(), reason="shared LSP OpenPose sample not present")
+@pytest.mark.shared_data(LSP)
 def test_real_openpose_output():
-    proc = run_cli(LSP)
+    proc = run_cli(shared_path(LSP))
     assert proc.returncode == 0, proc.stderr
     person = json.loads(proc.stdout)["people"][0]
     assert person["fitted"]

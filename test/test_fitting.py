@@ -1,4 +1,4 @@
-"""The MFPM optimiser (issue 4) on the real default model, ground truth from smplx's forward."""
+"""The MFPM optimiser on the real default model, ground truth from smplx's forward."""
 from __future__ import annotations
 
 import pickle
@@ -10,10 +10,10 @@ import torch
 from fit_helpers import (BODY_JOINTS, CAMERA, FRONT_BETAS, FRONT_POSE, WALK_POSE,
                          angle_diff_deg, assert_all_finite, detections, head_yaw_deg,
                          keypoints_3d, person_params)
-from mfpm_ros.body_model import ModelFileError, load_body_model
+from mfpm_ros.model.body_model import ModelFileError, load_body_model
 from mfpm_ros.fitting import Camera, FitConfig, Fitter, Tracker, TrackerConfig
-from mfpm_ros.keypoints import LAYOUTS
-from mfpm_ros.metrics import facing_error_deg, pa_mpjpe
+from mfpm_ros.model.keypoints import LAYOUTS
+from mfpm_ros.bench.metrics import facing_error_deg, pa_mpjpe
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Hostile but valid input to the optimiser (issue 8, item 2): every output is finite or the
+"""Hostile but valid input to the optimiser: every output is finite or the
 person is reported as not fitted; never a NaN in any field."""
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from fit_helpers import CAMERA, FRONT_POSE, WALK_POSE, assert_all_finite, detections, person_params
-from mfpm_ros.body_model import load_body_model
+from mfpm_ros.model.body_model import load_body_model
 from mfpm_ros.fitting import Camera, FitConfig, Fitter, Tracker
-from mfpm_ros.keypoints import LAYOUTS
+from mfpm_ros.model.keypoints import LAYOUTS
 
 NAMES = LAYOUTS["body25"]
 

@@ -11,8 +11,8 @@ import smplx
 import torch
 from smplx.lbs import batch_rigid_transform, batch_rodrigues, lbs
 
-from mfpm_ros.body_model import SMPL_PARENTS, load_body_model
-from mfpm_ros.forward import ForwardOutput, KeypointForward, axis_angle_to_matrix, kinematic_levels
+from mfpm_ros.model.body_model import SMPL_PARENTS, load_body_model
+from mfpm_ros.model.forward import ForwardOutput, KeypointForward, axis_angle_to_matrix, kinematic_levels
 from test_body_model import as_float32, synthetic_smpl_arrays, write_npz
 
 TOLERANCE_M = 1e-5

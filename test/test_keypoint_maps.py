@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from mfpm_ros.body_model import load_body_model
-from mfpm_ros.forward import KeypointForward
-from mfpm_ros.keypoints import (
+from mfpm_ros.model.body_model import load_body_model
+from mfpm_ros.model.forward import KeypointForward
+from mfpm_ros.model.keypoints import (
     BODY25_BONES, END_POINTS, HEAD_POINTS, KEYPOINT_SOURCES, LAYOUTS, TORSO_POINTS,
     keypoint_index, keypoint_mask, keypoint_names_to_index, keypoint_regressor,
     keypoint_rotation_joints, layout_for_count, regress_keypoints)

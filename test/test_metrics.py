@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mfpm_ros import metrics as M
+from mfpm_ros.bench import metrics as M
 
 
 def _rot(axis, deg):

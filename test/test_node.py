@@ -6,7 +6,7 @@ Three node processes serve the whole module (the model loads once per process):
                  config/mfpm.yaml (root namespace: the YAML's `mfpm:` key matches /mfpm only);
 - `/pose/mfpm`   pose_array input (stamped), drop_policy none;
 - `/latest/mfpm` pose_array input, drop_policy latest.
-The keypoints come from mfpm_ros.synth (the benchmark's generator) without detector noise and
+The keypoints come from mfpm_ros.bench.synth (the benchmark's generator) without detector noise and
 with the true camera, so the 3D joints can be compared with the truth that generated them.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-from mfpm_ros.metrics import pa_mpjpe
+from mfpm_ros.bench.metrics import pa_mpjpe
 
 from node_helpers import (CAMERA_PARAMETERS, NodeUnderTest, all_finite, float32_message,
                           started_nodes,
@@ -84,7 +84,7 @@ def _fit_and_collect(node: NodeUnderTest, messages, *, gap_s: float = 0.0) -> li
 # Configuration files
 
 def test_config_yaml_lists_every_parameter_with_its_default():
-    from mfpm_ros.node import parameter_specs
+    from mfpm_ros.ros.parameters import parameter_specs
 
     data = yaml.safe_load((REPO / "config/mfpm.yaml").read_text())
     values = data["mfpm"]["ros__parameters"]
@@ -126,7 +126,7 @@ def test_fast_dds_profile_only_when_the_user_has_none(monkeypatch):
 
 def test_params_file_loads(nodes):
     """The float node was started with --params-file config/mfpm.yaml (plus -p overrides)."""
-    from mfpm_ros.node import parameter_specs
+    from mfpm_ros.ros.parameters import parameter_specs
 
     node = nodes["float"]
     values = node.get_parameters(*[spec.name for spec in parameter_specs()])
@@ -381,9 +381,9 @@ def test_bad_parameter_values_at_start_are_refused_with_a_reason(ros_domain, tmp
 
 @pytest.mark.parametrize("input_type", ["yolo", "hri_skeleton2d", "openpose_ros", "openpose_ros2"])
 def test_third_party_types_through_the_replay_pipeline(input_type, tmp_path):
-    from mfpm_ros.bag_io import iter_messages
-    from mfpm_ros.make_bag import make_bag
-    from mfpm_ros.replay import replay
+    from mfpm_ros.bags.mcap_io import iter_messages
+    from mfpm_ros.bags.make_bag import make_bag
+    from mfpm_ros.bags.replay import replay
 
     bag, out = tmp_path / "in.mcap", tmp_path / "out.mcap"
     make_bag(str(bag), sequence="Chatting", people=1, seconds=0.5, input_type=input_type,

@@ -1,4 +1,4 @@
-"""mfpm_node under abuse (issue 8, item 3), over real DDS with the node as a separate process:
+"""mfpm_node under abuse, over real DDS with the node as a separate process:
 a flood of malformed messages, input far faster than it can fit, stamps that go backwards or
 jump, and parameters changed while frames are being fitted.
 
@@ -198,7 +198,7 @@ def test_parameters_changed_while_fitting(nodes, tmp_path):
     each change is applied between two frames (no frame is lost or half-configured), invalid
     values are refused, and a model file that exists but does not load leaves the previous model
     in use."""
-    from mfpm_ros.body_model import open_model_path
+    from mfpm_ros.model.body_model import open_model_path
 
     node = nodes["abuse"]
     model_copy = tmp_path / "copy_of_open_model.npz"

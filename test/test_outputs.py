@@ -31,7 +31,7 @@ FRAME = "camera_optical"
 
 @dataclass
 class Result:
-    """The FitResult fields the builders read (contract in /tmp/CONTRACTS.md)."""
+    """The FitResult fields the builders read (mfpm_ros.fitting.FitResult)."""
     fitted: bool
     betas: np.ndarray
     global_orient: np.ndarray

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from mfpm_ros.bag_eval import evaluate, read_joint_frames
-from mfpm_ros.bag_io import open_bag
-from mfpm_ros.make_bag import make_bag
+from mfpm_ros.bags.evaluate import evaluate, read_joint_frames
+from mfpm_ros.bags.mcap_io import open_bag
+from mfpm_ros.bags.make_bag import make_bag
 from ros_harness import PYTHON, RosProcess, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
@@ -27,11 +27,11 @@ NODE_OUTPUTS = ["/mfpm/joints", "/mfpm/smpl", "/mfpm/markers", "/diagnostics"]
 
 
 def play(bag: Path, *args: str) -> list[str]:
-    return [PYTHON, "-m", "mfpm_ros.play_record", "play", str(bag), *args]
+    return [PYTHON, "-m", "mfpm_ros.bags.play_record", "play", str(bag), *args]
 
 
 def record(out: Path, *args: str) -> list[str]:
-    return [PYTHON, "-m", "mfpm_ros.play_record", "record", str(out), *args]
+    return [PYTHON, "-m", "mfpm_ros.bags.play_record", "record", str(out), *args]
 
 
 def log(process) -> str:
@@ -146,7 +146,7 @@ def test_play_node_record_reproduces_the_replay(short_bag, tmp_path, ros_process
     """bag -> mfpm_play -> mfpm_node (drop_policy none) -> mfpm_record over DDS gives one
     output per input frame, as many as mfpm_replay writes offline, with the same people."""
     replayed = tmp_path / "replay.mcap"
-    done = subprocess.run([PYTHON, "-m", "mfpm_ros.replay", str(short_bag), "-o", str(replayed)],
+    done = subprocess.run([PYTHON, "-m", "mfpm_ros.bags.replay", str(short_bag), "-o", str(replayed)],
                           capture_output=True, text=True, cwd=REPO, timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stderr
     offline = read_joint_frames(replayed, "/mfpm/joints")
@@ -156,7 +156,7 @@ def test_play_node_record_reproduces_the_replay(short_bag, tmp_path, ros_process
     recorded = tmp_path / "live.mcap"
     # The node is told the bag's camera (fx 900 px) so that a frame fitted before the first
     # CameraInfo arrives is fitted like the replay fits it.
-    node = ros_process([PYTHON, "-m", "mfpm_ros.node", "--ros-args", "-p", "drop_policy:=none",
+    node = ros_process([PYTHON, "-m", "mfpm_ros.ros.node", "--ros-args", "-p", "drop_policy:=none",
                         "-p", "focal_length_px:=900.0"])
     recorder = ros_process(record(recorded, "--topics", *NODE_OUTPUTS,
                                   *(f"--stop-after={t}={frames}" for t in NODE_OUTPUTS[:3]),

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from mfpm_ros.bag_eval import evaluate, read_joint_frames
-from mfpm_ros.bag_io import open_bag
-from mfpm_ros.make_bag import make_bag
+from mfpm_ros.bags.evaluate import evaluate, read_joint_frames
+from mfpm_ros.bags.mcap_io import open_bag
+from mfpm_ros.bags.make_bag import make_bag
 
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / "bags"
@@ -35,7 +35,7 @@ MIN_MATCHED = 0.85
 
 
 def run_replay(bag: Path, out: Path, *args: str) -> subprocess.CompletedProcess:
-    done = subprocess.run([sys.executable, "-m", "mfpm_ros.replay", str(bag), "-o", str(out), *args],
+    done = subprocess.run([sys.executable, "-m", "mfpm_ros.bags.replay", str(bag), "-o", str(out), *args],
                           capture_output=True, text=True, cwd=REPO, timeout=TIMEOUT_S)
     assert done.returncode == 0, done.stderr
     return done

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mfpm_ros.body_model import ModelFileError, load_body_model
-from mfpm_ros.safe_pickle import UnsafePickleError, safe_load_pickle, safe_loads
+from mfpm_ros.model.body_model import ModelFileError, load_body_model
+from mfpm_ros.model.safe_pickle import UnsafePickleError, safe_load_pickle, safe_loads
 
 
 def _text(s: str) -> bytes:

@@ -14,11 +14,11 @@ from mcap_ros2.writer import Writer
 from rclpy.serialization import serialize_message
 
 from msg_adapters.inputs import INPUT_TYPES, message_type_name
+from shared_data import shared_path
 from msg_adapters.outputs import build_markers_cdr
 from msg_adapters.schemas import (SEPARATOR, THIRD_PARTY_DIR, SchemaNotFoundError,
                                   message_definition, ros2msg_schema)
 
-SHARED_MSGS = Path(__file__).resolve().parents[2] / "shared" / "msgs"
 PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
               "int32", "uint32", "int64", "uint64", "string", "wstring"}
 TYPES = (["std_msgs/msg/Float32MultiArray", "geometry_msgs/msg/PoseArray",
@@ -71,13 +71,20 @@ def test_every_dependency_once_and_complete(type_name):
     assert len(named) == len(set(named))
 
 
-def test_third_party_copies_are_verbatim():
+def test_third_party_copies_are_complete():
     copies = sorted(p.relative_to(THIRD_PARTY_DIR) for p in THIRD_PARTY_DIR.rglob("*.msg"))
-    assert copies, "no vendored definitions"
-    if SHARED_MSGS.is_dir():   # the project's shared/ checkout, where the copies came from
-        for relative in copies:
-            assert (THIRD_PARTY_DIR / relative).read_bytes() == (SHARED_MSGS / relative).read_bytes()
+    assert len(copies) == 21, copies            # yolo_msgs 12, hri_msgs 2, openpose_ros 4, openpose_ros2 3
     assert (THIRD_PARTY_DIR / "README.md").is_file()
+
+
+@pytest.mark.shared_data("msgs")
+def test_third_party_copies_are_verbatim():
+    """The vendored definitions are byte for byte those of the upstream packages (kept in
+    ../shared/msgs, where the copies came from)."""
+    upstream = shared_path("msgs")
+    copies = sorted(p.relative_to(THIRD_PARTY_DIR) for p in THIRD_PARTY_DIR.rglob("*.msg"))
+    for relative in copies:
+        assert (THIRD_PARTY_DIR / relative).read_bytes() == (upstream / relative).read_bytes()
 
 
 def test_unknown_types():

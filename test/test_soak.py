@@ -23,7 +23,7 @@ RSS_GROWTH_BOUND_MB = 64.0
 def test_soak_one_minute(tmp_path):
     out = tmp_path / "soak"
     figures = tmp_path / "soak.json"
-    done = subprocess.run([sys.executable, "-m", "mfpm_ros.soak", "--minutes", str(MINUTES),
+    done = subprocess.run([sys.executable, "-m", "mfpm_ros.bags.soak", "--minutes", str(MINUTES),
                            "--out", str(out), "--json", str(figures)],
                           capture_output=True, text=True, cwd=REPO, timeout=600)
     assert done.returncode == 0, done.stderr + done.stdout

@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from mfpm_ros import metrics as M
-from mfpm_ros import synth as S
+from mfpm_ros.bench import metrics as M
+from mfpm_ros.bench import synth as S
+from mfpm_ros.bench.synth import bodies, motion
+from mfpm_ros.model.skeleton import SMPL_JOINT_NAMES
 
 
 def _seq(name="Walking", **kw):
@@ -48,7 +50,7 @@ def test_projection_matches_a_hand_computed_pinhole():
 
 @pytest.mark.parametrize("layout,K", [("body25", 25), ("coco17", 17), ("coco18", 18)])
 def test_layouts_have_the_right_count(layout, K):
-    from mfpm_ros.keypoints import LAYOUTS
+    from mfpm_ros.model.keypoints import LAYOUTS
     seq = _seq("Chatting", seed=2, layout=layout, seconds=0.2)
     fr = seq.frames[0]
     assert fr.keypoints.shape == (1, K, 3) == fr.keypoints_clean.shape
@@ -61,9 +63,9 @@ def test_layouts_have_the_right_count(layout, K):
 
 
 def test_smpl_params_reproduce_the_joints_in_the_camera_frame():
-    from mfpm_ros.forward import KeypointForward
-    from mfpm_ros.keypoints import keypoint_regressor
-    model = S._default_model()
+    from mfpm_ros.model.forward import KeypointForward
+    from mfpm_ros.model.keypoints import keypoint_regressor
+    model = bodies._default_model()
     kf = KeypointForward(model)
     reg = keypoint_regressor(model, "body25").double()
     seq = _seq("Crouch", seed=5, seconds=0.3)
@@ -139,7 +141,7 @@ def test_motions_are_smooth_and_in_range():
     for name in S.ACTIONS:
         euler, _ = S.action_pose(S.ACTION_SPECS[name], t, np.random.default_rng(0), cfg)
         for j in range(1, 24):
-            r = S.joint_range(S.SMPL_JOINTS[j])
+            r = S.joint_range(SMPL_JOINT_NAMES[j])
             assert (euler[:, j] >= r[:, 0] - 1e-9).all() and (euler[:, j] <= r[:, 1] + 1e-9).all()
         # At 30 Hz no joint angle jumps by more than 30 deg per frame (900 deg/s: a running
         # knee peaks near that).
@@ -150,7 +152,7 @@ def test_rotation_helpers_round_trip():
     rng = np.random.default_rng(0)
     aa = rng.normal(size=(200, 3))
     aa *= (rng.uniform(0, np.pi - 1e-3, 200) / np.linalg.norm(aa, axis=1))[:, None]
-    np.testing.assert_allclose(S.matrix_to_axis_angle(S.axis_angle_to_matrix(aa)), aa, atol=1e-8)
+    np.testing.assert_allclose(motion.matrix_to_axis_angle(motion.axis_angle_to_matrix(aa)), aa, atol=1e-8)
     # Catmull-Rom passes through its knots and is periodic when asked.
     knots = np.array([0.0, 0.3, 0.6])
     vals = np.array([[0.0], [1.0], [-1.0]])

@@ -2,11 +2,11 @@
 
 Each default says where it comes from:
   [paper]   Zhang et al., "Three-dimensional Human Pose Reconstruction Based on Multifeature
-            Point Matching", Laser & Optoelectronics Progress 59(16), 2022 (../shared/seed/).
+            Point Matching", Laser & Optoelectronics Progress 59(16), 2022.
   [SMPLify] Bogo et al., "Keep it SMPL", ECCV 2016, and its public fit_3d.py; the same numbers
             are reused by SPIN's PyTorch re-implementation (Kolotouros et al., ICCV 2019).
   [measured] chosen here by measurement on synthetic fits of the default model (88 noisy
-            frames of mfpm_ros.synth, all 11 actions, random views; 30 Hz sequences for the
+            frames of mfpm_ros.bench.synth, all 11 actions, random views; 30 Hz sequences for the
             warm-start values; the noise-free cases of test/test_fitting.py).
   [ours]    a choice made here by reasoning, not tuned; the comment says why.
 

@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ..body_model import SMPL_JOINT_NAMES, BodyModel
-from ..forward import KeypointForward
-from ..keypoints import (END_POINTS, HEAD_POINTS, LAYOUTS, TORSO_POINTS, keypoint_mask,
+from mfpm_ros.model.body_model import SMPL_JOINT_NAMES, BodyModel
+from mfpm_ros.model.forward import KeypointForward
+from mfpm_ros.model.keypoints import (END_POINTS, HEAD_POINTS, LAYOUTS, TORSO_POINTS, keypoint_mask,
                          keypoint_regressor, keypoint_rotation_joints)
 from . import energy as E
 from . import priors as Pr
@@ -41,7 +41,7 @@ HEAD_JOINTS = ("neck", "head")
 
 @dataclass
 class FitResult:
-    """One person's fit (see CONTRACTS.md). Arrays are float64; all finite (zeros and identity
+    """One person's fit, what the message builders and ``mfpm_fit`` read. Arrays are float64; all finite (zeros and identity
     rotations when not fitted).
 
     ``energy`` (final values; image terms in reference px^2, see config.py): ``joints`` (E_B),

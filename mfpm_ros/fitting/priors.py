@@ -22,8 +22,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..body_model import SMPL_JOINT_NAMES, BodyModel, ModelFileError
-from ..safe_pickle import safe_load_pickle
+from mfpm_ros.files import input_file_problem
+from mfpm_ros.model.body_model import SMPL_JOINT_NAMES, BodyModel, ModelFileError
+from mfpm_ros.model.safe_pickle import safe_load_pickle
 
 NUM_BODY_POSE = 69
 
@@ -179,10 +180,9 @@ def load_gmm(path: str | Path) -> GMMPrior:
     missing key, wrong shape, non-finite values, covariance not positive definite).
     """
     path = Path(path).expanduser()
-    if not path.exists():
-        raise ModelFileError(f"{path}: no such GMM file")
-    if path.is_dir():
-        raise ModelFileError(f"{path}: is a directory, not a GMM file")
+    problem = input_file_problem(path, "GMM file")
+    if problem:
+        raise ModelFileError(f"{path}: {problem}")
     data = safe_load_pickle(path)
     missing = [k for k in ("means", "covars", "weights") if k not in data]
     if missing:

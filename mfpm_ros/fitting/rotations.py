@@ -1,5 +1,5 @@
 """Small rotation helpers (numpy, float64) for initialisation and output; the optimiser's own
-Rodrigues lives in the fast forward (``mfpm_ros.forward.axis_angle_to_matrix``)."""
+Rodrigues lives in the fast forward (``mfpm_ros.model.forward.axis_angle_to_matrix``)."""
 from __future__ import annotations
 
 import numpy as np

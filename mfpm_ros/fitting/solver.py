@@ -4,7 +4,8 @@ Why Levenberg-Marquardt: every MFPM term is a sum of squared residuals (SMPLify'
 objectives were residual vectors too, and the paper minimised them with Chumpy's dogleg, a
 trust-region Gauss-Newton method of the same family). Gauss-Newton steps converge in a handful
 of iterations where gradient methods need tens, and on a CPU the cost of an iteration is set by
-per-operation overhead, not arithmetic (ENVIRONMENT.md): the Jacobian is taken by forward finite
+per-operation overhead, not arithmetic (a 24-joint forward + backward is ~4 ms on 2 cores,
+mostly op dispatch; batching is nearly free): the Jacobian is taken by forward finite
 differences of *one* batched evaluation of all ``n + 1`` perturbed parameter vectors of every
 person (float64, so the truncation error ~1e-6 of the step is far below what the fit needs).
 Measured on this model (2 cores): one LM iteration ~1.5 ms for one person against ~3 ms for one

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..keypoints import LAYOUTS, TORSO_POINTS
+from mfpm_ros.model.keypoints import LAYOUTS, TORSO_POINTS
 from .camera import Camera
 from .config import TrackerConfig
 from .fitter import FitResult, Fitter

@@ -1,0 +1,3 @@
+from mfpm_ros.bench.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,142 @@
+"""The benchmark's PNG plots: error per action, latency, a sheet of typical fits."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mfpm_ros.bench import metrics as M
+from mfpm_ros.bench.run import MethodRuns
+from mfpm_ros.bench.score import _view_class
+
+
+def write_plots(result: dict, runs: dict, clips: dict, plot_dir: Path, fit_model) -> list[str]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    plot_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    actions = result["actions"]
+    settings = list(result["settings"])
+    # 1. Error per action and method.
+    fig, axes = plt.subplots(len(settings), 1, figsize=(max(8, 1.1 * len(actions) + 2), 3.6 * len(settings)),
+                             squeeze=False)
+    for ax, s in zip(axes[:, 0], settings):
+        ms = result["settings"][s]["methods"]
+        w = 0.8 / max(1, len(ms))
+        for k, (m, d) in enumerate(ms.items()):
+            vals = [d["pa_mpjpe_mm"].get(a) or np.nan for a in actions]
+            ax.bar(np.arange(len(actions)) + (k - (len(ms) - 1) / 2) * w, vals, w, label=m)
+        ax.set_xticks(np.arange(len(actions)))
+        ax.set_xticklabels(actions, rotation=20, fontsize=8)
+        ax.set_ylabel("PA-MPJPE (mm, 14 joints)")
+        ax.set_title(f"{s}: error per action")
+        ax.legend(fontsize=7, ncol=len(ms))
+        ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    p = plot_dir / "error_per_action.png"
+    fig.savefig(p, dpi=110); plt.close(fig); written.append(str(p))
+    # 2. Latency distribution.
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    data, labels = [], []
+    for s in settings:
+        for m, run in runs[s].items():
+            if run.cold_ms and m != "mfpm_tracking":
+                data.append(run.cold_ms); labels.append(f"{m}\ncold ({s})")
+            if m == "mfpm_tracking" and run.warm_ms:
+                data.append(run.warm_ms); labels.append(f"tracking\nwarm ({s})")
+    if data:
+        ax.boxplot(data, showfliers=True)
+        ax.set_xticks(range(1, len(labels) + 1))
+        ax.set_xticklabels(labels, fontsize=6)
+        ax.set_yscale("log")
+        ax.set_ylabel("latency per frame, 1 person (ms)")
+        ax.axhline(500, color="r", ls="--", lw=0.8); ax.axhline(20, color="g", ls="--", lw=0.8)
+        ax.set_title("Fit latency (red: cold target 500 ms, green: warm target 20 ms)")
+        ax.grid(axis="y", alpha=0.3, which="both")
+    fig.tight_layout()
+    p = plot_dir / "latency.png"
+    fig.savefig(p, dpi=110); plt.close(fig); written.append(str(p))
+    # 3. A sheet of fits.
+    p = plot_dir / "fits.png"
+    if _fit_sheet(runs, clips, p, fit_model):
+        written.append(str(p))
+    return written
+
+
+def _fit_sheet(runs: dict, clips: dict, path: Path, fit_model, n: int = 6) -> bool:
+    """2D keypoints over the projected fitted mesh, and a 3D side view, for a few mfpm fits."""
+    import matplotlib.pyplot as plt
+    import torch
+    from mfpm_ros.model.forward import KeypointForward
+    from mfpm_ros.model.keypoints import BODY25_BONES
+    picks = []
+    used_actions: set[str] = set()
+    for s in runs:
+        rec = [r for r in runs[s].get("mfpm", MethodRuns()).records if r.fitted]
+        if not rec:
+            continue
+        # Typical fits, not the best or worst: per view class (front, side, back) the record
+        # whose error is nearest the method's median, each from an action not shown yet.
+        pa = np.array([M.pa_mpjpe(r.pred, r.gt) for r in rec])
+        med = float(np.median(pa))
+        cls = [_view_class(r.gt) for r in rec]
+        for v in ("front", "side", "back")[: max(1, n // len(runs))]:
+            cand = [i for i in range(len(rec)) if cls[i] == v and rec[i].action not in used_actions]
+            cand = cand or [i for i in range(len(rec)) if cls[i] == v] or list(range(len(rec)))
+            i = min(cand, key=lambda i: abs(pa[i] - med))
+            used_actions.add(rec[i].action)
+            picks.append((s, rec[i]))
+    if not picks:
+        return False
+    kf = KeypointForward(fit_model)
+    fig, axes = plt.subplots(2, len(picks), figsize=(3.4 * len(picks), 6.4), squeeze=False)
+    for k, (s, r) in enumerate(picks):
+        clip = clips[s][r.action][r.clip]
+        seq = clip.seq
+        fr = seq.frames[r.frame]
+        x = torch.as_tensor(r.params[None], dtype=fit_model.dtype)
+        with torch.no_grad():
+            v = kf.vertices(x[:, :10], x[:, 10:13], x[:, 13:82], x[:, 82:85])[0].double().numpy()
+        cam = seq.fit_camera
+        uv = cam.project(v)
+        ax = axes[0, k]
+        faces = fit_model.faces
+        ax.triplot(uv[:, 0], uv[:, 1], faces[::2], color="0.55", lw=0.1, alpha=0.6)
+        kp = fr.keypoints[0]
+        ok = kp[:, 2] > 0
+        for i, j in BODY25_BONES:
+            if ok[i] and ok[j]:
+                ax.plot(kp[[i, j], 0], kp[[i, j], 1], "-", color="tab:blue", lw=0.8, zorder=2)
+        ax.scatter(kp[ok, 0], kp[ok, 1], s=9, c=kp[ok, 2], cmap="autumn_r", vmin=0, vmax=1, zorder=3)
+        # Crop to the person (detections and mesh) so the fit is readable.
+        pts = np.concatenate([uv, kp[ok, :2]])
+        lo, hi = np.nanmin(pts, 0), np.nanmax(pts, 0)
+        pad = 0.08 * (hi - lo).max()
+        ax.set_xlim(lo[0] - pad, hi[0] + pad); ax.set_ylim(hi[1] + pad, lo[1] - pad)
+        ax.set_aspect("equal")
+        ax.set_title(f"{s}: {r.action}, view {clip.view_deg:.0f} deg\n"
+                     "detections (colour = confidence) over the fitted mesh", fontsize=7)
+        ax.set_xticks([]); ax.set_yticks([])
+        # 3D side view (camera depth to the right, image up = up): fitted mesh and joints vs
+        # the true joints, each centred on its own pelvis (a monocular fit's depth is not
+        # what is judged here; a front/back flip shows as mirrored limbs).
+        ax = axes[1, k]
+        pv = v - r.pred[8]
+        gj = r.gt - r.gt[8]
+        pj = r.pred - r.pred[8]
+        ax.scatter(pv[::5, 2], -pv[::5, 1], s=0.3, c="0.7")
+        for i, j in BODY25_BONES:
+            ax.plot(gj[[i, j], 2], -gj[[i, j], 1], "-", color="tab:green", lw=1.2)
+            ax.plot(pj[[i, j], 2], -pj[[i, j], 1], "--", color="tab:red", lw=1.0)
+        ax.plot([], [], "-", color="tab:green", label="truth")
+        ax.plot([], [], "--", color="tab:red", label="fit")
+        ax.set_aspect("equal"); ax.set_xlabel("depth (m)", fontsize=7)
+        ax.set_title(f"side view; PA-MPJPE {M.pa_mpjpe(r.pred, r.gt):.0f} mm, "
+                     f"facing err {M.facing_error_deg(r.pred, r.gt):.0f} deg", fontsize=7)
+        ax.tick_params(labelsize=6)
+        if k == 0:
+            ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110); plt.close(fig)
+    return True

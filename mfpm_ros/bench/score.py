@@ -1,0 +1,163 @@
+"""Scoring: per-action and overall metrics of one method, and the targets the benchmark checks."""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from mfpm_ros.bench import metrics as M
+from mfpm_ros.bench.run import MethodRuns
+
+
+def _mean(x) -> float | None:
+    x = np.asarray(list(x), dtype=np.float64)
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else None
+
+
+def _max(x) -> float | None:
+    x = np.asarray(list(x), dtype=np.float64)
+    x = x[np.isfinite(x)]
+    return float(x.max()) if x.size else None
+
+
+def _pct(x, q) -> float | None:
+    v = M.percentile(x, q)
+    return None if not math.isfinite(v) else v
+
+
+def _view_angle_deg(gt: np.ndarray) -> np.ndarray:
+    """Angle between the true body's facing and the direction to the camera, degrees.
+    gt (25,3) -> float or (B,25,3) -> (B,)."""
+    g = np.asarray(gt, dtype=np.float64)
+    to_cam = -g[..., M.MID_HIP, :] / np.linalg.norm(g[..., M.MID_HIP, :], axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip((M.facing_direction(g) * to_cam).sum(-1), -1, 1)))
+
+
+def _view_class(gt: np.ndarray) -> str:
+    """'front' (< 45 deg), 'side' (45-135 deg) or 'back' (> 135 deg) for one body (25,3)."""
+    a = float(_view_angle_deg(gt))
+    return "front" if a < 45 else ("side" if a <= 135 else "back")
+
+
+def score(run: MethodRuns, actions: Sequence[str]) -> dict:
+    """Per-action and overall metrics of one method (JSON-ready; None where there is no data)."""
+    per = {a: [r for r in run.records if r.action == a] for a in actions}
+    out: dict = {k: {} for k in ("pa_mpjpe_mm", "pa_mpjpe_sum14_mm", "max_sum14_mm", "max_pa_mpjpe_mm",
+                                 "mpjpe_pelvis_mm", "flip_rate_per_action", "head_err_deg_per_action",
+                                 "facing_err_deg_per_action", "frames_per_action",
+                                 "fit_failures_per_action", "pa_mpjpe_head_visible_mm")}
+    all_pa, all_sum, all_pel, all_flip, all_head, all_face, all_vis = [], [], [], [], [], [], []
+    for a in actions:
+        rec = [r for r in per[a] if r.fitted]
+        out["frames_per_action"][a] = len(per[a])
+        out["fit_failures_per_action"][a] = len(per[a]) - len(rec)
+        if rec:
+            pred = np.stack([r.pred for r in rec])
+            gt = np.stack([r.gt for r in rec])
+            pa = np.atleast_1d(M.pa_mpjpe(pred, gt))
+            sm = np.atleast_1d(M.pa_sum14(pred, gt))
+            pel = np.atleast_1d(M.mpjpe_pelvis(pred, gt))
+            face = np.atleast_1d(M.facing_error_deg(pred, gt))
+            flip = np.atleast_1d(M.is_flip(pred, gt)).astype(float)
+            head = np.atleast_1d(M.head_error_deg(pred, gt))
+            vis = np.array([r.head_visible for r in rec])
+        else:
+            vis = np.zeros(0, bool)
+            pa = sm = pel = face = flip = head = np.zeros(0)
+        out["pa_mpjpe_mm"][a] = _mean(pa)
+        out["pa_mpjpe_sum14_mm"][a] = _mean(sm)
+        out["max_sum14_mm"][a] = _max(sm)
+        out["max_pa_mpjpe_mm"][a] = _max(pa)
+        out["mpjpe_pelvis_mm"][a] = _mean(pel)
+        # Frames where the detector saw at least 3 of the 5 head points: where a head term
+        # can act at all (Table 2's comparison).
+        out["pa_mpjpe_head_visible_mm"][a] = _mean(pa[vis]) if vis.any() else None
+        all_vis += list(pa[vis])
+        out["flip_rate_per_action"][a] = _mean(flip)
+        out["head_err_deg_per_action"][a] = _mean(head)
+        out["facing_err_deg_per_action"][a] = _mean(face)
+        all_pa += list(pa); all_sum += list(sm); all_pel += list(pel)
+        all_flip += list(flip); all_head += list(head); all_face += list(face)
+    # By viewpoint: the true body's facing relative to the direction to the camera
+    # (front < 45 deg <= side <= 135 deg < back), where flips are expected.
+    ok = [r for r in run.records if r.fitted]
+    out["by_view"] = {}
+    if ok:
+        pred = np.stack([r.pred for r in ok])
+        gt = np.stack([r.gt for r in ok])
+        ang = _view_angle_deg(gt)
+        cls = np.where(ang < 45, "front", np.where(ang <= 135, "side", "back"))
+        pa_all = np.atleast_1d(M.pa_mpjpe(pred, gt))
+        flip_all = np.atleast_1d(M.is_flip(pred, gt)).astype(float)
+        head_all = np.atleast_1d(M.head_error_deg(pred, gt))
+        for v in ("front", "side", "back"):
+            sel = cls == v
+            out["by_view"][v] = {"frames": int(sel.sum()), "pa_mpjpe_mm": _mean(pa_all[sel]),
+                                 "flip_rate": _mean(flip_all[sel]), "head_err_deg": _mean(head_all[sel])}
+    # "mean" over frames of all actions (each action has the same number of frames).
+    out["pa_mpjpe_mm"]["mean"] = _mean(all_pa)
+    out["pa_mpjpe_sum14_mm"]["mean"] = _mean(all_sum)
+    out["max_sum14_mm"]["mean"] = _mean(v for k, v in out["max_sum14_mm"].items() if v is not None)
+    out["max_pa_mpjpe_mm"]["mean"] = _mean(v for k, v in out["max_pa_mpjpe_mm"].items() if v is not None)
+    out["mpjpe_pelvis_mm"]["mean"] = _mean(all_pel)
+    out["pa_mpjpe_head_visible_mm"]["mean"] = _mean(all_vis)
+    out["flip_rate"] = _mean(all_flip) if all_flip else 0.0
+    out["head_err_deg"] = _mean(all_head)
+    out["facing_err_deg"] = _mean(all_face)
+    out["frames"] = len(run.records)
+    out["fit_failures"] = sum(1 for r in run.records if not r.fitted)
+    its = [r.iterations for r in run.records]
+    out["iterations"] = {"mean": _mean(its), "p50": _pct(its, 50), "max": _max(its)}
+    out["latency_ms"] = {"cold_p50": _pct(run.cold_ms, 50), "cold_p95": _pct(run.cold_ms, 95),
+                         "warm_p50": _pct(run.warm_ms, 50), "warm_p95": _pct(run.warm_ms, 95),
+                         "cold_n": len(run.cold_ms), "warm_n": len(run.warm_ms)}
+    if run.tracking_ms:
+        out["latency_ms"].update({"tracking_p50": _pct(run.tracking_ms, 50),
+                                  "tracking_p95": _pct(run.tracking_ms, 95),
+                                  "tracking_n": len(run.tracking_ms)})
+        out["warm_fallback_rate"] = run.fallbacks / len(run.tracking_ms)
+    return out
+
+
+def check_targets(settings: dict, actions: Sequence[str]) -> list[dict]:
+    """The issue's targets, evaluated on this run (every miss is listed with its figures)."""
+    out = []
+    for s, block in settings.items():
+        ms = block["methods"]
+        if not all(k in ms for k in ("smplify", "mfpm")):
+            continue
+        mf, sp = ms["mfpm"], ms["smplify"]
+        worse = [a for a in actions if mf["pa_mpjpe_mm"].get(a) is not None and sp["pa_mpjpe_mm"].get(a) is not None
+                 and not mf["pa_mpjpe_mm"][a] < sp["pa_mpjpe_mm"][a]]
+        out.append({"setting": s, "target": "mfpm PA-MPJPE < smplify on every action",
+                    "pass": not worse,
+                    "figures": {a: [mf["pa_mpjpe_mm"][a], sp["pa_mpjpe_mm"][a]] for a in worse}})
+        if "mfpm_no_head" in ms:
+            nh = ms["mfpm_no_head"]
+            # Scored on the frames where the head was detected (>= 3 of 5 head points), per
+            # action; actions with no such frame are skipped.
+            key = "pa_mpjpe_head_visible_mm"
+            head_actions = [a for a in actions if mf[key].get(a) is not None and nh[key].get(a) is not None]
+            worse = [a for a in head_actions if not mf[key][a] < nh[key][a]]
+            out.append({"setting": s, "target": "mfpm PA-MPJPE < mfpm_no_head where the head is visible",
+                        "pass": not worse, "actions": head_actions,
+                        "figures": {a: [mf[key][a], nh[key][a]] for a in worse}})
+        out.append({"setting": s, "target": "mfpm flip rate < 2 %", "pass": mf["flip_rate"] < 0.02,
+                    "figures": {"mfpm": mf["flip_rate"]}})
+        if mf["head_err_deg"] is not None and sp["head_err_deg"] is not None:
+            out.append({"setting": s, "target": "mfpm head error >= 30 % below smplify",
+                        "pass": mf["head_err_deg"] <= 0.7 * sp["head_err_deg"],
+                        "figures": {"mfpm": mf["head_err_deg"], "smplify": sp["head_err_deg"],
+                                    "reduction": 1 - mf["head_err_deg"] / sp["head_err_deg"]
+                                    if sp["head_err_deg"] else None}})
+        lat = mf["latency_ms"]
+        if lat["cold_p50"] is not None:
+            out.append({"setting": s, "target": "cold p50 <= 500 ms (mfpm)",
+                        "pass": lat["cold_p50"] <= 500, "figures": {"cold_p50": lat["cold_p50"]}})
+        if "mfpm_tracking" in ms and ms["mfpm_tracking"]["latency_ms"]["warm_p50"] is not None:
+            w = ms["mfpm_tracking"]["latency_ms"]["warm_p50"]
+            out.append({"setting": s, "target": "warm p50 <= 20 ms (mfpm_tracking)",
+                        "pass": w <= 20, "figures": {"warm_p50": w}})
+    return out
