@@ -68,5 +68,8 @@ setup(
             "mfpm_demo = mfpm_ros.tools.demo:main",
             "mfpm_node_bench = mfpm_ros.bench.node_bench:main",
         ],
+        # mfpm_ros.testing's fixtures for any pytest where mfpm_ros is installed; named like
+        # the module, so a conftest's `pytest_plugins` naming it too loads it only once.
+        "pytest11": ["mfpm_ros.testing.plugin = mfpm_ros.testing.plugin"],
     },
 )

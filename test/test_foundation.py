@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from ros_harness import PYTHON, REPO
+REPO = Path(__file__).resolve().parents[1]
+PYTHON = sys.executable
 
 # Executables a `ros2 run mfpm_ros <exe>` must find in the install space.
 EXECUTABLES = ("mfpm_node", "mfpm_fit")
@@ -83,15 +84,16 @@ PUBLISHER = textwrap.dedent("""
 """)
 
 
-def test_two_processes_exchange_over_dds(ros_node, ros_process):
+def test_two_processes_exchange_over_dds(ros_endpoint, ros_process):
     from std_msgs.msg import Float32MultiArray
 
-    received = ros_node.collect("foundation_check", Float32MultiArray)
+    from mfpm_ros.testing import wait_until
+
+    received = ros_endpoint.collect("foundation_check", Float32MultiArray)
     publisher = ros_process([PYTHON, "-c", PUBLISHER])
-    ros_node.wait_for_publishers("foundation_check", timeout_s=30)
-    from ros_harness import wait_until
+    ros_endpoint.wait_for_publishers("foundation_check", timeout_s=30)
     wait_until(lambda: len(received) >= 3 or not publisher.running(), 30, "3 messages")
-    publisher.assert_running()
+    publisher.check()
     assert [list(m.data)[1:] for m in received[:3]] == [[2.5, -1.0]] * 3
     counters = [m.data[0] for m in received]
     assert counters == sorted(counters)

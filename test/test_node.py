@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,12 +21,14 @@ import yaml
 
 from mfpm_ros.bench.metrics import pa_mpjpe
 
-from node_helpers import (CAMERA_PARAMETERS, NodeUnderTest, all_finite, float32_message,
-                          started_nodes,
+from mfpm_ros.ros.processes import node_command
+from mfpm_ros.testing import RosProcess, wait_until
+from node_helpers import (CAMERA_PARAMETERS, NodeHandle, all_finite, float32_message,
                           joints_array, malformed_float32_messages, marker_ids,
-                          marker_namespaces, nan_float32_message, node_command,
-                          pose_array_message, sequence, stamp_ns)
-from ros_harness import REPO, RosProcess, TestNode, wait_until
+                          marker_namespaces, nan_float32_message, pose_array_message, sequence,
+                          stamp_ns, started_nodes)
+
+REPO = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.timeout(900)
 
@@ -47,29 +50,24 @@ def _sequence_keypoints(seq, index: int) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def ros(ros_domain):
-    node = TestNode(ros_domain, name="mfpm_node_test")
-    yield node
-    node.close()
+def ros(ros_endpoint):
+    return ros_endpoint
 
 
 @pytest.fixture(scope="module")
-def nodes(ros, ros_domain):
+def nodes(ros_endpoint):
     """The three node processes, started together (their model loads overlap)."""
-    from geometry_msgs.msg import PoseArray
-    from std_msgs.msg import Float32MultiArray
-
     specs = {
-        "float": ("", Float32MultiArray, {"drop_policy": "none", "camera_frame": "cam_float"},
+        "float": ("", "float32_multiarray", {"drop_policy": "none", "camera_frame": "cam_float"},
                   ["--params-file", str(REPO / "config/mfpm.yaml")]),
-        "pose": ("/pose", PoseArray, {"input_type": "pose_array", "drop_policy": "none"}, []),
-        "latest": ("/latest", PoseArray, {"input_type": "pose_array", "drop_policy": "latest"}, []),
+        "pose": ("/pose", "pose_array", {"input_type": "pose_array", "drop_policy": "none"}, []),
+        "latest": ("/latest", "pose_array", {"input_type": "pose_array", "drop_policy": "latest"}, []),
     }
-    with started_nodes(ros, ros_domain, specs) as started:
+    with started_nodes(ros_endpoint, specs) as started:
         yield started
 
 
-def _fit_and_collect(node: NodeUnderTest, messages, *, gap_s: float = 0.0) -> list[tuple]:
+def _fit_and_collect(node: NodeHandle, messages, *, gap_s: float = 0.0) -> list[tuple]:
     """Publishes messages, waits for one output per message; (joints, smpl, markers) each."""
     node.clear()
     for msg in messages:
@@ -105,23 +103,24 @@ def test_launch_file_is_valid_python_with_the_launch_entry_point():
 
 
 def test_fast_dds_profile_only_when_the_user_has_none(monkeypatch):
+    import os
     import xml.etree.ElementTree as ElementTree
 
-    from mfpm_ros import node as node_module
+    from mfpm_ros.ros import fast_dds
 
-    for name in node_module._DDS_SETTINGS + ("RMW_IMPLEMENTATION",):
+    for name in fast_dds.DDS_SETTINGS + ("RMW_IMPLEMENTATION",):
         monkeypatch.delenv(name, raising=False)
-    path = node_module._configure_fast_dds()
+    path = fast_dds.configure_fast_dds()
     try:
         assert path and ElementTree.parse(path).getroot().tag.endswith("profiles")
-        assert node_module.os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == path
+        assert os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == path
     finally:
-        node_module.os.unlink(path)
+        os.unlink(path)
     monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", "/users/own.xml")
-    assert node_module._configure_fast_dds() is None
+    assert fast_dds.configure_fast_dds() is None
     monkeypatch.delenv("FASTRTPS_DEFAULT_PROFILES_FILE")
     monkeypatch.setenv("RMW_IMPLEMENTATION", "rmw_cyclonedds_cpp")
-    assert node_module._configure_fast_dds() is None
+    assert fast_dds.configure_fast_dds() is None
 
 
 def test_params_file_loads(nodes):
@@ -296,7 +295,7 @@ def test_malformed_messages_are_counted_warned_and_the_next_good_one_fitted(node
     warnings = node.process.output()[len(log_before):].count("malformed keypoint message rejected")
     # Rate-limited: one warning per WARN_EVERY_S (2 s) at most, not one per message.
     assert 1 <= warnings <= 2 + elapsed_s / 2.0
-    node.process.assert_running()
+    node.process.check()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -362,7 +361,7 @@ def test_bad_parameter_values_at_start_are_refused_with_a_reason(ros_domain, tmp
     if not torch.cuda.is_available():
         cases["cuda"] = ({"device": "cuda"}, 2, "not available")
     results = _start_and_wait_exit(ros_domain, {
-        key: node_command(f"/refused{i}", parameters) for i, (key, (parameters, _, _)) in enumerate(cases.items())})
+        key: node_command(parameters, namespace=f"/refused{i}") for i, (key, (parameters, _, _)) in enumerate(cases.items())})
     for key, (_, code, reason) in cases.items():
         returncode, output = results[key]
         assert returncode == code, (key, output)

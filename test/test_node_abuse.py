@@ -15,11 +15,10 @@ import time
 
 import pytest
 
-from node_helpers import (all_finite, float32_message, started_nodes,
-                          malformed_float32_messages, marker_ids,
-                          marker_namespaces, pose_array_message,
-                          process_rss_mb, sequence, stamp_ns)
-from ros_harness import TestNode, wait_until
+from mfpm_ros.testing import wait_until
+from node_helpers import (all_finite, float32_message, malformed_float32_messages, marker_ids,
+                          marker_namespaces, pose_array_message, process_rss_mb, sequence,
+                          stamp_ns, started_nodes)
 
 pytestmark = pytest.mark.timeout(900)
 
@@ -27,23 +26,18 @@ START_NS = 2_000_000_000_000
 
 
 @pytest.fixture(scope="module")
-def ros(ros_domain):
-    node = TestNode(ros_domain, name="mfpm_abuse_test")
-    yield node
-    node.close()
+def ros(ros_endpoint):
+    return ros_endpoint
 
 
 @pytest.fixture(scope="module")
-def nodes(ros, ros_domain):
-    from geometry_msgs.msg import PoseArray
-    from std_msgs.msg import Float32MultiArray
-
+def nodes(ros_endpoint):
     specs = {
-        "flood": ("/flood", Float32MultiArray, {"drop_policy": "none"}),
-        "overload": ("/overload", PoseArray, {"input_type": "pose_array", "drop_policy": "latest"}),
-        "abuse": ("/abuse", PoseArray, {"input_type": "pose_array", "drop_policy": "none"}),
+        "flood": ("/flood", "float32_multiarray", {"drop_policy": "none"}),
+        "overload": ("/overload", "pose_array", {"input_type": "pose_array", "drop_policy": "latest"}),
+        "abuse": ("/abuse", "pose_array", {"input_type": "pose_array", "drop_policy": "none"}),
     }
-    with started_nodes(ros, ros_domain, {key: (*spec, []) for key, spec in specs.items()}) as started:
+    with started_nodes(ros_endpoint, {key: (*spec, []) for key, spec in specs.items()}) as started:
         yield started
 
 
@@ -87,7 +81,7 @@ def test_10000_malformed_among_100_good_at_high_rate(nodes):
     assert len(node.joints) == 100 and all(len(j.poses) == 25 for j in node.joints)
     assert all(all_finite(j) for j in node.joints)
     assert int(after["dropped"]) == int(before["dropped"])
-    node.process.assert_running()
+    node.process.check()
     warnings = node.process.output()[log_before:].count("malformed keypoint message rejected")
     # Rate-limited to one per 2 s: a handful, not ten thousand lines.
     assert 1 <= warnings <= 3 + elapsed_s / 2.0 + 120 / 2.0
@@ -190,7 +184,7 @@ def test_stamps_going_backwards_or_jumping(nodes):
         assert all(i == segment[0] for i in segment), (segments[s][0], segment)
     for s in range(1, len(segments)):
         assert ids[8 * s] != ids[8 * s - 1], (segments[s][0], ids)
-    node.process.assert_running()
+    node.process.check()
 
 
 def test_parameters_changed_while_fitting(nodes, tmp_path):
@@ -265,4 +259,4 @@ def test_parameters_changed_while_fitting(nodes, tmp_path):
     assert not any("mesh" in marker_namespaces(m) for m in node.markers)
     results = node.set_parameters(publish_mesh=True, model_path="")
     assert all(r.successful for r in results)
-    node.process.assert_running()
+    node.process.check()

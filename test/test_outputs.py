@@ -337,11 +337,12 @@ def test_diagnostics_levels_values_and_energies():
         assert not any("nan" in kv.value.lower() for kv in message.status[0].values)
 
 
-def test_cdr_markers_published_over_dds_arrive_as_the_built_message(ros_node):
+def test_cdr_markers_published_over_dds_arrive_as_the_built_message(ros_endpoint):
     """Publisher.publish(bytes) sends the fast path's bytes unchanged; a normal subscriber
     (real rclpy, real DDS) gets a MarkerArray equal to build_markers'."""
-    from ros_harness import wait_until
+    from mfpm_ros.testing import wait_until
 
+    ros_node = ros_endpoint
     rng = np.random.default_rng(11)
     results = [make_result(rng, 21, vertices=3000), make_result(rng, 22, vertices=3000)]
     faces = random_faces(rng, 3000, 6000)

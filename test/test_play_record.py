@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import signal
 import subprocess
+import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -16,9 +17,10 @@ import pytest
 from mfpm_ros.bags.evaluate import evaluate, read_joint_frames
 from mfpm_ros.bags.mcap_io import open_bag
 from mfpm_ros.bags.make_bag import make_bag
-from ros_harness import PYTHON, RosProcess, wait_until
+from mfpm_ros.testing import RosProcess, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
+PYTHON = sys.executable
 BAGS = REPO / "bags"
 # Bounds for a broken run only (model import and load on 2 busy cores, discovery).
 START_TIMEOUT_S = 180.0
@@ -43,7 +45,7 @@ def wait_for_line(process, text: str, timeout_s: float = START_TIMEOUT_S) -> Non
     def seen() -> bool:
         if text in process.output():
             return True
-        process.assert_running()
+        process.check()
         return False
     wait_until(seen, timeout_s, f"'{text}' from {process.command[3:5]}", poll_s=0.1)
 
@@ -99,12 +101,12 @@ def test_play_then_record_keeps_every_byte(short_bag, tmp_path, ros_process):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_record_and_play_stop_cleanly_on_signals(short_bag, tmp_path, ros_process, ros_node, sig):
+def test_record_and_play_stop_cleanly_on_signals(short_bag, tmp_path, ros_process, ros_endpoint, sig):
     """Stopped mid-stream, the recorder still closes a complete, readable bag."""
     from sensor_msgs.msg import CameraInfo
 
     out = tmp_path / "stopped.mcap"
-    heard = ros_node.collect("/camera_info", CameraInfo)
+    heard = ros_endpoint.collect("/camera_info", CameraInfo)
     recorder = ros_process(record(out, "--topics", "/camera_info"))
     player = ros_process(play(short_bag, "--loop", "--topics", "/camera_info"))
     wait_for_line(recorder, "recording /camera_info")
@@ -167,7 +169,7 @@ def test_play_node_record_reproduces_the_replay(short_bag, tmp_path, ros_process
                               "--wait-for-subscribers"))
     assert wait_exit(recorder) == 0, recorder.output() + node.output()
     assert wait_exit(player) == 0, player.output()
-    node.assert_running()
+    node.check()
 
     live = read_joint_frames(recorded, "/mfpm/joints")
     assert len(live) == len(offline) == frames

@@ -155,18 +155,25 @@ def pa_sum14(pred: np.ndarray, gt: np.ndarray, joints=EVAL14):
     return _out(e.sum(axis=1), single)
 
 
+def mpjpe(pred: np.ndarray, gt: np.ndarray, joints=EVAL14):
+    """MPJPE without any alignment, mm: pose, scale and position together (camera frame).
+
+    pred, gt: (25,3) -> float or (B,25,3) -> (B,).
+    """
+    p, single = _batched(pred)
+    g, _ = _batched(gt)
+    e = np.linalg.norm(_select(p, joints) - _select(g, joints), axis=-1) * 1000.0
+    return _out(e.mean(axis=1), single)
+
+
 def mpjpe_pelvis(pred: np.ndarray, gt: np.ndarray, joints=EVAL14, pelvis: int = MID_HIP):
     """MPJPE after pelvis alignment (translation only), mm.
 
     pred, gt: (25,3) -> float or (B,25,3) -> (B,); both translated so joint ``pelvis``
     (BODY_25 MidHip) is at the origin, then the mean distance over ``joints``.
     """
-    p, single = _batched(pred)
-    g, _ = _batched(gt)
-    p = p - p[:, pelvis:pelvis + 1]
-    g = g - g[:, pelvis:pelvis + 1]
-    e = np.linalg.norm(_select(p, joints) - _select(g, joints), axis=-1) * 1000.0
-    return _out(e.mean(axis=1), single)
+    pred, gt = np.asarray(pred), np.asarray(gt)
+    return mpjpe(pred - pred[..., pelvis:pelvis + 1, :], gt - gt[..., pelvis:pelvis + 1, :], joints)
 
 
 def _normalize(v: np.ndarray) -> np.ndarray:

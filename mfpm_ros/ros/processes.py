@@ -1,8 +1,9 @@
-"""Child processes for a live run (the demo, the soak): mfpm_node, mfpm_play and mfpm_record on
-a private ROS domain, each with its output in a log file, all stopped cleanly at the end.
+"""Child processes on a private ROS domain: mfpm_node, mfpm_play, mfpm_record (or any command),
+each with its output in a log file, always stopped cleanly at the end.
 
-The domain is leased with the same lock files the test harness uses (one per ROS_DOMAIN_ID in
-the temp directory), so a demo, a soak and a test run on one machine never hear each other.
+The demo and the soak use `LiveRun`; `mfpm_ros.testing` (the pytest fixtures) uses `Child` and
+`DomainLease` directly. A domain is leased with a lock file per ROS_DOMAIN_ID in the temp
+directory, so a demo, a soak and any number of test runs on one machine never hear each other.
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 # Domain ids 1..101 keep DDS port numbers (7400 + 250 * id) inside the usable range.
@@ -42,6 +44,9 @@ def find_bag(name: str) -> Path:
 
 
 class DomainLease:
+    """A ROS_DOMAIN_ID no other run on this machine holds (an flock on its lock file, released
+    with `release()` or when the process ends, however it ends)."""
+
     def __init__(self) -> None:
         ids = list(DOMAIN_IDS)
         start = os.getpid() % len(ids)
@@ -109,6 +114,12 @@ class Child:
                                    f"{self.output()[-3000:]}")
             time.sleep(0.1)
 
+    def __enter__(self) -> "Child":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
     def wait(self, timeout_s: float) -> int:
         try:
             return self.process.wait(timeout_s)
@@ -164,12 +175,25 @@ def python_module(module: str, *args: str) -> list[str]:
     return [sys.executable, "-m", module, *args]
 
 
-def node_command(parameters: dict) -> list[str]:
-    command = python_module("mfpm_ros.ros.node", "--ros-args")
+def node_command(parameters: dict, *, namespace: str = "", ros_args: Sequence[str] = ()) -> list[str]:
+    """mfpm_node with `-p name:=value` for each parameter; in `namespace` (its /diagnostics
+    remapped into the namespace, so several nodes on one domain never mix their counters);
+    `ros_args` go first after --ros-args (a --params-file there is overridden by the -p values)."""
+    command = python_module("mfpm_ros.ros.node", "--ros-args", *ros_args)
+    if namespace:
+        command += ["-r", f"__ns:={namespace}", "-r", f"/diagnostics:={namespace}/diagnostics"]
     for name, value in parameters.items():
-        text = ("true" if value else "false") if isinstance(value, bool) else str(value)
-        command += ["-p", f"{name}:={text}"]
+        command += ["-p", f"{name}:={parameter_text(value)}"]
     return command
+
+
+def parameter_text(value) -> str:
+    """A parameter value as `--ros-args -p` reads it (YAML): true/false, '' for an empty string."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return value if value else "''"
+    return repr(value)
 
 
 def play_command(bag: Path, *args: str) -> list[str]:

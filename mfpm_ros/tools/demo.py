@@ -74,19 +74,15 @@ def node_diagnostics(recorded: Path) -> dict[str, str]:
     return last
 
 
-def pairing(outputs, truth) -> str:
-    """Every frame answered: pair outputs with the truth by order; some lost in transport: by
-    time since the start (the node stamps the headerless input on receipt)."""
-    return "order" if len(outputs) == len(truth) else "time"
-
-
 def summary(bag: Path, recorded: Path, published: dict) -> tuple[str, object]:
     outputs = read_joint_frames(recorded, "/mfpm/joints")
     truth = read_joint_frames(bag, "/ground_truth/joints")
     lat = latency_ms(recorded)
     span_s = (outputs[-1].log_time_ns - outputs[0].log_time_ns) * 1e-9 if len(outputs) > 1 else 0.0
     rate = (len(outputs) - 1) / span_s if span_s > 0 else 0.0
-    score = evaluate(outputs, truth, by=pairing(outputs, truth))
+    # Every frame answered: paired by order; some lost in transport: by time since the start
+    # (the node stamps the headerless input on receipt).
+    score = evaluate(outputs, truth, by="auto")
     diagnostics = node_diagnostics(recorded)
     lines = [
         f"frames in:  {published.get('/keypoints', 0)} published to /keypoints "
@@ -144,7 +140,7 @@ def draw_sheet(bag: Path, recorded: Path, path: Path) -> None:
     outputs = read_joint_frames(recorded, "/mfpm/joints")
     truth = read_joint_frames(bag, "/ground_truth/joints")
     mesh_frames = _mesh_frames(recorded)
-    source_index = dict(pair_indices(outputs, truth, pairing(outputs, truth)))
+    source_index = dict(pair_indices(outputs, truth, "auto"))
     # Frames spread evenly over the run, each one that carries a mesh.
     candidates = sorted(mesh_frames)
     if not candidates:
