@@ -58,8 +58,8 @@ def test_ablation_flags_and_inferred_image_size(tmp_path):
     proc = run_cli(frame, "--no-head", "--no-orientation", "--layout", "body25")
     assert proc.returncode == 0, proc.stderr
     person = json.loads(proc.stdout)["people"][0]
-    assert person["fitted"] and "head" not in person["timing_ms"] or \
-        person["timing_ms"].get("head", 0.0) == 0.0
+    assert person["fitted"], person["reason"]
+    assert person["timing_ms"].get("head", 0.0) == 0.0, person["timing_ms"]   # no head stage ran
     assert "assuming a" in proc.stderr and "image" in proc.stderr      # said on stderr
 
 

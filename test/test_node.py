@@ -141,6 +141,7 @@ def test_float32_input_gives_markers_joints_smpl_and_diagnostics(nodes):
     node = nodes["float"]
     seq = sequence()
     indices = [0, 1, 2, 3]
+    before = node.wait_diagnostics()
     sent_after_ns = time.time_ns()
     outputs = _fit_and_collect(node, [float32_message(_sequence_keypoints(seq, i)) for i in indices],
                                gap_s=0.05)
@@ -163,13 +164,16 @@ def test_float32_input_gives_markers_joints_smpl_and_diagnostics(nodes):
     # The mesh goes out at mesh_rate_hz (10 Hz of stamp time): frames 50 ms apart carry it in
     # at least one of the four; the first frame after a pause always does.
     assert "mesh" in marker_namespaces(outputs[0][2])
+    # A report taken after the last of these frames counts exactly these four more fits.
     last_ns = stamp_ns(outputs[-1][0].header)
-    values = node.wait_diagnostics(lambda v: int(v["frames_fitted"]) >= len(indices)
-                                   and int(v["people_fitted"]) >= len(indices),
-                                   what="diagnostics counting the fitted frames")
+    values = node.wait_diagnostics(
+        lambda v: int(v["frames_fitted"]) >= int(before["frames_fitted"]) + len(indices),
+        what="diagnostics counting the fitted frames")
+    assert stamp_ns(node.diagnostics[-1].header) > last_ns
+    assert int(values["frames_fitted"]) - int(before["frames_fitted"]) == len(indices)
+    assert int(values["people_fitted"]) - int(before["people_fitted"]) == len(indices)
     assert values["model"] == "open_body_neutral"
-    assert int(values["dropped"]) == 0
-    assert last_ns > 0
+    assert int(values["dropped"]) == int(before["dropped"])
 
 
 def test_pose_array_outputs_carry_the_input_stamp_and_frame(nodes):

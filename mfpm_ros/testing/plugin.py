@@ -23,8 +23,10 @@ def _require_rclpy() -> None:
 
     try:
         require_rclpy()
+        return
     except RclpyMissing as error:
-        pytest.fail(str(error), pytrace=False)
+        message = str(error)
+    pytest.fail(message, pytrace=False)      # outside the except: no "during handling" chain
 
 
 @pytest.fixture(scope="session")
