@@ -18,7 +18,6 @@ import pytest
 from mfpm_ros.bags.mcap_io import BagError, BagWriter, open_bag
 from mfpm_ros.bags.make_bag import (TOPIC_CAMERA_INFO, TOPIC_GT_JOINTS, TOPIC_GT_SMPL,
                                TOPIC_KEYPOINTS, make_bag)
-from msg_adapters.encoders import YOLO_KEYPOINT_THRESHOLD
 
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / "bags"
@@ -166,45 +165,104 @@ def test_demo_bag_holds_the_demo():
     assert 0 < first_two < len(people) - 30 and min(people[first_two:]) >= 1
 
 
+# BODY_25 from a posed SMPL-format body, written out here rather than taken from the package's
+# keypoint maps: OpenPose's limb points are SMPL joints of the same name, its neck and mid-hip
+# the midpoints of the shoulders and of the hips, the face and foot points surface landmarks.
+SMPL_JOINTS = ("pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
+               "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck",
+               "left_collar", "right_collar", "head", "left_shoulder", "right_shoulder",
+               "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_hand", "right_hand")
+MIDPOINTS = {"neck": ("left_shoulder", "right_shoulder"), "mid_hip": ("left_hip", "right_hip")}
+
+
+def _body25_from_smplx(model, layer, smpl: np.ndarray) -> np.ndarray:
+    """(P,85) SMPL parameters -> (P,25,3) BODY_25 joints by smplx's own SMPL forward."""
+    import torch
+
+    from mfpm_ros.model.keypoints import LAYOUTS
+
+    p = torch.as_tensor(smpl, dtype=torch.float64)
+    with torch.no_grad():
+        out = layer(betas=p[:, :10], global_orient=p[:, 10:13], body_pose=p[:, 13:82],
+                    transl=p[:, 82:85])
+    joints, vertices = out.joints[:, :24].numpy(), out.vertices.numpy()
+    points = []
+    for name in LAYOUTS["body25"]:
+        if name in MIDPOINTS:
+            a, b = (SMPL_JOINTS.index(n) for n in MIDPOINTS[name])
+            points.append((joints[:, a] + joints[:, b]) / 2)
+        elif name in SMPL_JOINTS:
+            points.append(joints[:, SMPL_JOINTS.index(name)])
+        else:
+            ids, weights = model.landmarks[name]
+            points.append(np.einsum("pvc,v->pc", vertices[:, np.asarray(ids)], np.asarray(weights)))
+    return np.stack(points, axis=1)
+
+
+@pytest.fixture(scope="module")
+def smplx_open_model():
+    import torch
+
+    from mfpm_ros.model.body_model import load_body_model
+
+    model = load_body_model(dtype=torch.float64)
+    return model, model.smplx_layer()
+
+
+def _check_ground_truth(path: Path, input_type: str, model, layer) -> None:
+    """The bag's /ground_truth/joints are what its /ground_truth/smpl give under plain smplx,
+    and its /keypoints are those joints projected with its /camera_info (plus the detector-like
+    noise mfpm_make_bag adds: 5 px at 720 px, outliers, misses, left/right swaps)."""
+    from msg_adapters.inputs import to_frame
+    from mfpm_ros.model.keypoints import LAYOUTS
+
+    bag = open_bag(path)
+    truth = {m.log_time_ns: m.msg for m in bag.messages([TOPIC_GT_JOINTS])}
+    smpl = {m.log_time_ns: m.msg for m in bag.messages([TOPIC_GT_SMPL])}
+    camera = {m.log_time_ns: m.msg for m in bag.messages([TOPIC_CAMERA_INFO])}
+    assert set(truth) == set(smpl) == set(camera) and truth
+    errors, compared = [], 0
+    for m in bag.messages([TOPIC_KEYPOINTS]):
+        t = m.log_time_ns
+        params = np.asarray(smpl[t].data, dtype=np.float64).reshape(-1, 85)
+        recorded = np.array([[q.position.x, q.position.y, q.position.z] for q in truth[t].poses]).reshape(-1, 25, 3)
+        assert recorded.shape[0] == params.shape[0]
+        if not len(params):
+            continue
+        recomputed = _body25_from_smplx(model, layer, params)
+        # The parameters travel as float32: their rounding moves a joint by micrometres.
+        np.testing.assert_allclose(recorded, recomputed, atol=2e-5)
+        k = np.asarray(camera[t].k).reshape(3, 3)
+        frame = to_frame(input_type, m.msg, image_size=(camera[t].width, camera[t].height))
+        names = LAYOUTS[frame.layout]
+        rows = [LAYOUTS["body25"].index(n) for n in names]
+        projected = np.einsum("ij,pkj->pki", k, recomputed[:, rows])
+        uv = projected[..., :2] / projected[..., 2:]
+        # Each detected person is one of the true people (yolo/hri may carry fewer people).
+        for person in frame.keypoints:
+            seen = person[:, 2] > 0
+            distance = [np.median(np.linalg.norm(person[seen, :2] - p[seen], axis=-1)) for p in uv]
+            errors.append(min(distance))
+            compared += 1
+    assert compared > 0
+    # Median per person of the keypoint-to-projection distance: Gaussian noise of 5 px gives
+    # ~6 px; a wrong camera, person order or joint map gives tens to hundreds.
+    assert np.median(errors) < 12.0, np.percentile(errors, [50, 90, 100])
+
+
 @pytest.mark.parametrize("input_type", ["float32_multiarray", "pose_array", "yolo",
                                         "hri_skeleton2d", "openpose_ros", "openpose_ros2"])
-def test_make_bag_messages_carry_the_synth_sequence(tmp_path, input_type):
-    """What the adapter reads back from each /keypoints message is the generator's frame."""
-    from msg_adapters.inputs import to_frame
-    from mfpm_ros.bags.make_bag import check_layout
-    from mfpm_ros.bench.synth import make_sequence
-
+def test_make_bag_ground_truth_recomputed_with_smplx(tmp_path, input_type, smplx_open_model):
     people = 1 if input_type == "hri_skeleton2d" else 2
     out = tmp_path / f"{input_type}.mcap"
-    start_ns = 1_000_000_000_123
     make_bag(str(out), sequence="Walking", people=people, seconds=0.5, input_type=input_type,
-             seed=3, start_ns=start_ns)
-    seq = make_sequence("Walking", people=people, seconds=0.5, layout=check_layout(input_type, None),
-                        seed=3, start_ns=start_ns)
-    bag = open_bag(out)
-    frames = {f.stamp_ns: f for f in seq.frames}
-    size = (seq.fit_camera.width, seq.fit_camera.height)
-    seen = 0
-    for m in bag.messages([TOPIC_KEYPOINTS]):
-        frame = frames[m.log_time_ns]
-        got = to_frame(input_type, m.msg, image_size=size)
-        assert got.stamp_ns in (None, m.log_time_ns)
-        want = frame.keypoints.copy()
-        if input_type == "yolo":
-            want[want[..., 2] < YOLO_KEYPOINT_THRESHOLD] = 0.0     # sparse above the threshold
-            assert got.track_ids == frame.track_ids
-        # float32 on the wire (Float32MultiArray, Skeleton2D's normalised coordinates).
-        assert np.allclose(got.keypoints, want, atol=2e-3, rtol=1e-6)
-        seen += 1
-    assert seen == len(seq.frames)
-    for m in bag.messages([TOPIC_GT_JOINTS]):
-        joints = np.array([[p.position.x, p.position.y, p.position.z] for p in m.msg.poses])
-        assert np.array_equal(joints.reshape(-1, 25, 3), frames[m.log_time_ns].joints3d)
-    for m in bag.messages([TOPIC_GT_SMPL]):
-        smpl = np.asarray(m.msg.data, dtype=np.float32).reshape(-1, 85)
-        assert np.array_equal(smpl, frames[m.log_time_ns].smpl.astype(np.float32))
-    for m in bag.messages([TOPIC_CAMERA_INFO]):
-        assert m.msg.k[0] == seq.fit_camera.fx and m.msg.width == seq.fit_camera.width
+             seed=3, start_ns=1_000_000_000_123)
+    _check_ground_truth(out, input_type, *smplx_open_model)
+
+
+def test_committed_bags_ground_truth_recomputed_with_smplx(committed, smplx_open_model):
+    path, input_type = committed
+    _check_ground_truth(path, input_type, *smplx_open_model)
 
 
 def test_make_bag_is_reproducible(tmp_path):

@@ -1,11 +1,12 @@
 """mfpm_node over real DDS: the node runs as a separate process on the test's private domain and
 this process talks to it through topics and parameter services, as a detector and RViz would.
 
-Three node processes serve the whole module (the model loads once per process):
+Four node processes serve the whole module (the model loads once per process):
 - `/mfpm`        float32_multiarray input, drop_policy none, started with the shipped
                  config/mfpm.yaml (root namespace: the YAML's `mfpm:` key matches /mfpm only);
 - `/pose/mfpm`   pose_array input (stamped), drop_policy none;
-- `/latest/mfpm` pose_array input, drop_policy latest.
+- `/latest/mfpm` pose_array input, drop_policy latest;
+- `/sensor/mfpm` pose_array input, input_qos best_effort.
 The keypoints come from mfpm_ros.bench.synth (the benchmark's generator) without detector noise and
 with the true camera, so the 3D joints can be compared with the truth that generated them.
 """
@@ -62,6 +63,8 @@ def nodes(ros_endpoint):
                   ["--params-file", str(REPO / "config/mfpm.yaml")]),
         "pose": ("/pose", "pose_array", {"input_type": "pose_array", "drop_policy": "none"}, []),
         "latest": ("/latest", "pose_array", {"input_type": "pose_array", "drop_policy": "latest"}, []),
+        "sensor": ("/sensor", "pose_array", {"input_type": "pose_array", "drop_policy": "none",
+                                             "input_qos": "best_effort"}, []),
     }
     with started_nodes(ros_endpoint, specs) as started:
         yield started
@@ -261,6 +264,56 @@ def test_drop_policy_latest_stays_current_and_counts_drops(nodes):
         and int(v["dropped"]) - int(before["dropped"]) == len(stamps) - len(received),
         what=f"diagnostics with {len(stamps) - len(received)} drops")
     assert int(after["dropped"]) > int(before["dropped"])
+
+
+# ----------------------------------------------------------------------------------------------
+# Input QoS
+
+def test_best_effort_input_hears_a_sensor_data_publisher(nodes, ros):
+    """input_qos best_effort: the subscription is best effort in the DDS graph, a publisher with
+    sensor-data QoS (best effort, as camera drivers and detectors use) reaches it and every frame
+    is fitted; the default reliable subscription refuses that publisher as incompatible."""
+    from geometry_msgs.msg import PoseArray
+    from rclpy.event_handler import PublisherEventCallbacks
+    from rclpy.qos import ReliabilityPolicy, qos_profile_sensor_data
+
+    node, reliable = nodes["sensor"], nodes["pose"]
+
+    def reliability(handle) -> list:
+        return [info.qos_profile.reliability
+                for info in ros.node.get_subscriptions_info_by_topic(handle.input_topic)
+                if info.node_name == "mfpm"]
+    assert reliability(node) == [ReliabilityPolicy.BEST_EFFORT]
+    assert reliability(reliable) == [ReliabilityPolicy.RELIABLE]
+
+    publisher = ros.node.create_publisher(PoseArray, node.input_topic, qos_profile_sensor_data)
+    incompatible: list = []
+    refused = ros.node.create_publisher(
+        PoseArray, reliable.input_topic, qos_profile_sensor_data,
+        event_callbacks=PublisherEventCallbacks(incompatible_qos=incompatible.append))
+    try:
+        ros.wait_for_subscribers(publisher)
+        seq = sequence()
+        stamps = [START_NS + 30_000_000_000 + 33_333_333 * i for i in range(5)]
+        node.clear()
+        for i, stamp in enumerate(stamps):
+            msg = pose_array_message(_sequence_keypoints(seq, i), stamp, "cam")
+
+            def answered() -> bool:
+                # Best effort may lose a sample: send again until this stamp comes back.
+                if not any(stamp_ns(j.header) == stamp for j in node.joints):
+                    publisher.publish(msg)
+                    return False
+                return True
+            wait_until(answered, 60, f"the output of frame {i}", poll_s=0.5)
+        assert sorted({stamp_ns(j.header) for j in node.joints}) == stamps
+        assert all(len(j.poses) == 25 and all_finite(j) for j in node.joints)
+        # Discovery found the reliable node's subscription and refused the match.
+        wait_until(lambda: incompatible, 60, "the incompatible-QoS event")
+        assert refused.get_subscription_count() == 0
+    finally:
+        ros.node.destroy_publisher(publisher)
+        ros.node.destroy_publisher(refused)
 
 
 # ----------------------------------------------------------------------------------------------

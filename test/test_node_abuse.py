@@ -9,20 +9,22 @@ none). Bounds are stated where they are asserted.
 from __future__ import annotations
 
 import shutil
-import statistics
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from mfpm_ros.testing import wait_until
-from node_helpers import (all_finite, float32_message, malformed_float32_messages, marker_ids,
-                          marker_namespaces, pose_array_message, process_rss_mb, sequence,
-                          stamp_ns, started_nodes)
+from node_helpers import (all_finite, float32_message, joints_array, malformed_float32_messages,
+                          marker_ids, marker_namespaces, pose_array_message, process_rss_mb,
+                          sequence, stamp_ns, started_nodes)
 
 pytestmark = pytest.mark.timeout(900)
 
 START_NS = 2_000_000_000_000
+# Resident memory growth of the overload node over ~8 s at 5x its fit rate (drop_policy latest).
+RSS_BOUND_MB = 100.0
 
 
 @pytest.fixture(scope="module")
@@ -88,18 +90,14 @@ def test_10000_malformed_among_100_good_at_high_rate(nodes):
 
 
 def test_overload_5x_with_drop_policy_latest(nodes, ros):
-    """Input at 5x the fit rate: outputs stay current (newest output younger than two fit
-    periods), drops are counted, the node's memory does not grow."""
-    from geometry_msgs.msg import PoseArray
-    from rclpy.serialization import deserialize_message
-
+    """Input at 5x the fit rate: the node fits the newest frame and drops the ones it had no
+    time for, so it never builds a backlog. Checked in frames, not seconds: the outputs are a
+    subsequence of the inputs, in order, ending with the last one; once the last frame is sent
+    at most the frame being fitted and the newest one are left to come out; every skipped
+    frame is counted as dropped; the node's memory does not grow."""
     node = nodes["overload"]
-    # Arrival times are taken in the subscription callback itself (raw, nothing decoded), so
-    # this process's own load does not count as the node's lateness.
-    arrivals: list[tuple[float, bytes]] = []
-    ros.node.create_subscription(PoseArray, f"{node.fqn}/joints",
-                                 lambda raw: arrivals.append((time.monotonic(), raw)), 1000, raw=True)
-    # Warm up at a gentle rate, then measure the fit period the node itself reports.
+    # Warm up at a gentle rate, then take the fit period the node itself reports: it paces
+    # the overload (5x faster than that), it is not asserted.
     node.clear()
     warm = _pose_frames(20, START_NS)
     for msg in warm:
@@ -117,44 +115,34 @@ def test_overload_5x_with_drop_policy_latest(nodes, ros):
     period_s = fit_period_s / 5.0
     count = min(3000, max(150, int(8.0 / period_s)))         # about 8 s of overload
     frames = _pose_frames(count, START_NS + 100_000_000_000, period_ns=int(period_s * 1e9))
-    published_at: dict[int, float] = {}
-    arrivals.clear()
     node.clear()
     started = time.monotonic()
     for i, msg in enumerate(frames):
-        published_at[stamp_ns(msg.header)] = time.monotonic()
         node.publish(msg)
         delay = started + (i + 1) * period_s - time.monotonic()
         if delay > 0:
             time.sleep(delay)
+    out_when_all_sent = len(node.joints)
     last_stamp = stamp_ns(frames[-1].header)
     wait_until(lambda: node.joints and stamp_ns(node.joints[-1].header) == last_stamp, 60,
                "the newest frame's output")
     rss_end_mb = process_rss_mb(node.process.pid)
-    received = [(t, stamp_ns(deserialize_message(raw, PoseArray).header)) for t, raw in list(arrivals)]
-    received = [(t, s) for t, s in received if s in published_at]
 
-    # Age of each output when it arrived = arrival - publish time of its input. Under latest a
-    # frame waits at most one fit, then is fitted: under two fit periods (plus DDS transit).
-    ages = [t - published_at[s] for t, s in received]
-    reported = node.wait_diagnostics(lambda v: int(v["frames_in"]) > int(before["frames_in"]))
-    fit_p95_s = float(reported["fit_latency_p95_ms"]) / 1000.0
-    # Two fit periods (the node's own p95 fit time, so a slower machine is not "late") plus
-    # 50 ms for DDS both ways. The median, because on a shared 2-core machine another process
-    # can stall this one for a moment; a backlog (what drop_policy none would build here) makes
-    # every age grow with the run, so the last quarter's lower quartile must be current too.
-    bound_s = 2.0 * max(fit_period_s, fit_p95_s) + 0.05
-    assert statistics.median(ages) < bound_s, (statistics.median(ages), bound_s)
-    last_quarter = sorted(ages[-max(1, len(ages) // 4):])
-    assert last_quarter[len(last_quarter) // 4] < bound_s, (last_quarter, bound_s)
-    assert len(received) < count                     # it could not fit them all...
+    index = {stamp_ns(msg.header): i for i, msg in enumerate(frames)}
+    answered = [index[stamp_ns(j.header)] for j in node.joints]
+    assert answered == sorted(set(answered)) and answered[-1] == count - 1
+    assert len(answered) < count                     # it could not fit them all...
+    # No backlog: after the last frame went out, the frame being fitted and the newest one
+    # (plus one in transit). drop_policy none at this rate leaves ~80 % of the frames queued.
+    tail = len(answered) - out_when_all_sent
+    assert tail <= 3, (tail, len(answered), count)
     after = node.wait_diagnostics(
-        lambda v: int(v["frames_in"]) - int(before["frames_in"]) == len(received)
+        lambda v: int(v["frames_in"]) - int(before["frames_in"]) == len(answered)
         and int(v["frames_in"]) + int(v["dropped"]) - int(before["frames_in"]) - int(before["dropped"]) == count,
         what="diagnostics: frames fitted + dropped = frames sent")
-    assert int(after["dropped"]) - int(before["dropped"]) == count - len(received)   # ...it said so
-    # No queue can grow with drop_policy latest; allocator noise stays far below this.
-    assert rss_end_mb - rss_start_mb < 100.0, (rss_start_mb, rss_end_mb)
+    assert int(after["dropped"]) - int(before["dropped"]) == count - len(answered)   # ...it said so
+    # No queue can grow with drop_policy latest.
+    assert rss_end_mb - rss_start_mb < RSS_BOUND_MB, (rss_start_mb, rss_end_mb)
 
 
 def test_stamps_going_backwards_or_jumping(nodes):
@@ -260,3 +248,64 @@ def test_parameters_changed_while_fitting(nodes, tmp_path):
     results = node.set_parameters(publish_mesh=True, model_path="")
     assert all(r.successful for r in results)
     node.process.check()
+
+
+def test_a_set_of_changes_is_applied_between_two_frames(nodes):
+    """set_parameters_atomically with several settings while two-person frames stream in: every
+    output frame shows either all the old settings or all the new ones (never some of each),
+    and once a frame shows the new ones no later frame shows the old: each request switches
+    the outputs once, between two frames. The settings are seen in every frame: max_people (how
+    many people come out), marker_lifetime_s (each marker's lifetime), focal_length_px (how far
+    away the people are: twice the focal length, twice the depth)."""
+    node = nodes["abuse"]
+    old = {"max_people": 2, "marker_lifetime_s": 0.5, "focal_length_px": 900.0}
+    new = {"max_people": 1, "marker_lifetime_s": 1.5, "focal_length_px": 1800.0}
+    assert node.set_parameters_atomically(**old, publish_mesh=False).successful
+    seq = sequence(people=2, view_deg=0.0)
+    frames = [pose_array_message(seq.frames[i % len(seq.frames)].keypoints,
+                                 START_NS + 500_000_000_000 + 33_333_333 * i, "cam")
+              for i in range(150)]
+    node.clear()
+    stop = threading.Event()
+
+    def stream():
+        for msg in frames:
+            if stop.is_set():
+                return
+            node.publish(msg)
+            time.sleep(1 / 30)
+
+    streamer = threading.Thread(target=stream, daemon=True)
+    streamer.start()
+    requests = 0
+    try:
+        for target in (new, old, new, old):
+            previous = len(node.joints)
+            wait_until(lambda: len(node.joints) >= previous + 8, 120, "frames between the changes")
+            result = node.set_parameters_atomically(**target)
+            assert result.successful, result.reason
+            requests += 1
+        streamer.join(60)
+        node.wait_outputs(len(frames), timeout_s=180)
+    finally:
+        stop.set()
+        streamer.join(5)
+        node.set_parameters_atomically(**old, publish_mesh=True)
+
+    reference_depth = float(np.mean(joints_array(node.joints[0])[:, 8, 2]))
+
+    def state(joints, markers) -> str:
+        """'old', 'new', or which settings were which, for one output frame."""
+        lifetimes = {round(m.lifetime.sec + m.lifetime.nanosec * 1e-9, 3) for m in markers.markers}
+        depth = float(np.mean(joints_array(joints)[:, 8, 2]))
+        looks = {"people": {2: "old", 1: "new"}.get(len(joints.poses) // 25, "?"),
+                 "lifetime": {(0.5,): "old", (1.5,): "new"}.get(tuple(sorted(lifetimes)), "?"),
+                 "depth": "new" if depth > 1.5 * reference_depth else "old"}
+        kinds = set(looks.values())
+        return kinds.pop() if len(kinds) == 1 and "?" not in kinds else f"mixed {looks}"
+
+    states = [state(j, m) for j, m in zip(node.joints, node.markers)]
+    mixed = [(i, s) for i, s in enumerate(states) if s.startswith("mixed")]
+    assert not mixed, mixed[:5]
+    switches = sum(a != b for a, b in zip(states, states[1:]))
+    assert states[0] == "old" and switches == requests, states

@@ -12,9 +12,10 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from mfpm_ros.bags.evaluate import evaluate, read_joint_frames
+from mfpm_ros.bags.evaluate import read_joint_frames
 from mfpm_ros.bags.mcap_io import open_bag
 from mfpm_ros.bags.make_bag import make_bag
 from mfpm_ros.testing import RosProcess, wait_until
@@ -25,7 +26,6 @@ BAGS = REPO / "bags"
 # Bounds for a broken run only (model import and load on 2 busy cores, discovery).
 START_TIMEOUT_S = 180.0
 RUN_TIMEOUT_S = 300.0
-NODE_OUTPUTS = ["/mfpm/joints", "/mfpm/smpl", "/mfpm/markers", "/diagnostics"]
 
 
 def play(bag: Path, *args: str) -> list[str]:
@@ -144,40 +144,36 @@ def test_play_skips_types_that_are_not_installed(ros_process, ros_domain):
     assert "skipping /keypoints" in rest.output() and "published 360 messages" in rest.output()
 
 
-def test_play_node_record_reproduces_the_replay(short_bag, tmp_path, ros_process):
-    """bag -> mfpm_play -> mfpm_node (drop_policy none) -> mfpm_record over DDS gives one
-    output per input frame, as many as mfpm_replay writes offline, with the same people."""
+def test_play_node_record_reproduces_the_replay(tmp_path, mfpm_node, record, play_bag):
+    """bag -> mfpm_play -> mfpm_node (drop_policy none) -> recorded over DDS gives, frame for
+    frame, what mfpm_replay writes offline: the same pipeline, the same stamps (a stamped
+    pose_array bag), the same people, the same 3D joints. Through mfpm_ros.testing's fixtures,
+    the harness users get."""
+    from mfpm_ros.testing import assert_frames, assert_stamps_preserved
+
+    bag = tmp_path / "walk.mcap"
+    make_bag(str(bag), sequence="demo", seconds=3.0, input_type="pose_array")
     replayed = tmp_path / "replay.mcap"
-    done = subprocess.run([PYTHON, "-m", "mfpm_ros.bags.replay", str(short_bag), "-o", str(replayed)],
-                          capture_output=True, text=True, cwd=REPO, timeout=RUN_TIMEOUT_S)
+    done = subprocess.run([PYTHON, "-m", "mfpm_ros.bags.replay", str(bag), "-o", str(replayed),
+                           "--no-mesh"], capture_output=True, text=True, cwd=REPO, timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stderr
-    offline = read_joint_frames(replayed, "/mfpm/joints")
-    frames = open_bag(short_bag).count("/keypoints")
+    offline = {f.stamp_ns: f.joints for f in read_joint_frames(replayed, "/mfpm/joints")}
+    frames = open_bag(bag).count("/keypoints")
     assert len(offline) == frames
 
-    recorded = tmp_path / "live.mcap"
-    # The node is told the bag's camera (fx 900 px) so that a frame fitted before the first
-    # CameraInfo arrives is fitted like the replay fits it.
-    node = ros_process([PYTHON, "-m", "mfpm_ros.ros.node", "--ros-args", "-p", "drop_policy:=none",
-                        "-p", "focal_length_px:=900.0"])
-    recorder = ros_process(record(recorded, "--topics", *NODE_OUTPUTS,
-                                  *(f"--stop-after={t}={frames}" for t in NODE_OUTPUTS[:3]),
-                                  "--stop-when-idle", "30"))
-    for topic in ("/mfpm/joints", "/mfpm/smpl", "/mfpm/markers"):
-        wait_for_line(recorder, f"recording {topic}")
-    player = ros_process(play(short_bag, "--topics", "/camera_info", "/keypoints",
-                              "--wait-for-subscribers"))
-    assert wait_exit(recorder) == 0, recorder.output() + node.output()
-    assert wait_exit(player) == 0, player.output()
-    node.check()
-
-    live = read_joint_frames(recorded, "/mfpm/joints")
-    assert len(live) == len(offline) == frames
-    assert [len(f.joints) for f in live] == [len(f.joints) for f in offline]
-    # Same fits: the live frames, paired by order, are as accurate as the offline ones.
-    truth = read_joint_frames(short_bag, "/ground_truth/joints")
-    online_score = evaluate(live, truth, by="order")
-    offline_score = evaluate(offline, truth, by="stamp")
-    assert online_score.people_matched == offline_score.people_matched
-    assert online_score.mean_pa_mpjpe_mm == pytest.approx(offline_score.mean_pa_mpjpe_mm, abs=5.0)
-    assert open_bag(recorded).count("/mfpm/smpl") == frames
+    # The bag's camera as the node's parameter too, so that a frame fitted before the first
+    # CameraInfo arrives is fitted as the replay fits it.
+    node = mfpm_node(input_type="pose_array", drop_policy="none", focal_length_px=900.0,
+                     publish_mesh=False)
+    outputs = record(["/mfpm/joints", "/mfpm/smpl"])
+    played = play_bag(bag, topics=["/camera_info", "/keypoints"], rate=2.0)
+    assert_frames(node, played, outputs)
+    assert_stamps_preserved(bag, outputs)
+    live = outputs.joint_frames()
+    assert [f.stamp_ns for f in live] == sorted(offline)
+    for frame in live:
+        assert frame.joints.shape == offline[frame.stamp_ns].shape, frame.stamp_ns
+        # One pipeline, fed the same messages in the same order: the same fits, to float32
+        # rounding of the published positions.
+        np.testing.assert_allclose(frame.joints, offline[frame.stamp_ns], atol=1e-4)
+    assert outputs.count("/mfpm/smpl") == frames

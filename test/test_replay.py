@@ -21,17 +21,31 @@ REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / "bags"
 TIMEOUT_S = 600
 
-# PA-MPJPE bound (mean over the matched people, mm, the 14 evaluation joints). Measured here
-# (2 cores, same-model sequences, the fitter of 2026-12-13): demo 45, yolo 62, hri_skeleton2d 63,
-# openpose_ros 42, openpose_ros2 34 mm. The reference is the benchmark's same-model
-# `mfpm_tracking` figure per action (the node's mode: warm-started through a sequence); it was
-# not published yet when this bound was set, so check it against docs/bench/results.json. The
-# bound leaves room for a change of the optimiser, not for a broken fit (a flip or a wrong scale
-# costs 100+ mm).
-PA_MPJPE_BOUND_MM = 80.0
+# Accuracy bounds per bag, about twice the value measured here (2 cores, same-model sequences,
+# the fitter of 2026-12-16; mean over the matched people, the 14 evaluation joints):
+#   PA-MPJPE, the pose after similarity alignment (blind to scale and position);
+#   pelvis depth error |z_fit - z_true| / z_true, the absolute position and scale: a wrong focal
+#   length or a body of the wrong size shows here and nowhere in PA-MPJPE;
+#   MPJPE without alignment, both together (mostly the depth error: 3 % of 6 m is 18 cm).
+# bag: (PA-MPJPE mm, depth error, MPJPE mm) bounds      measured
+BOUNDS = {
+    "demo7s": (80.0, 0.07, 430.0),              # 38.5 mm, 3.4 % (+3.0 % bias), 214 mm
+    "yolo.mcap": (105.0, 0.04, 330.0),          # 52.3 mm, 1.9 % (+0.0 %), 163 mm
+    "hri_skeleton2d.mcap": (85.0, 0.19, 680.0),  # 42.7 mm, 9.4 % (+9.4 %), 338 mm
+    "openpose_ros.mcap": (95.0, 0.12, 710.0),   # 47.1 mm, 6.0 % (-5.4 %), 356 mm
+    "openpose_ros2.mcap": (65.0, 0.07, 350.0),  # 31.6 mm, 3.3 % (+3.3 %), 174 mm
+}
 # Share of ground-truth people fitted: the misses are people entering at the image border with
 # too few torso points.
 MIN_MATCHED = 0.85
+
+
+def assert_accurate(score, bag: str) -> None:
+    pa, depth, absolute = BOUNDS[bag]
+    assert score.matched_fraction >= MIN_MATCHED, score.text()
+    assert score.mean_pa_mpjpe_mm <= pa, score.text()
+    assert score.mean_depth_error <= depth, score.text()
+    assert score.mean_mpjpe_mm <= absolute, score.text()
 
 
 def run_replay(bag: Path, out: Path, *args: str) -> subprocess.CompletedProcess:
@@ -74,11 +88,37 @@ def test_accuracy_against_the_ground_truth(demo_replay):
     score = evaluate(read_joint_frames(out, "/mfpm/joints"),
                      read_joint_frames(bag, "/ground_truth/joints"), by="stamp")
     assert score.frames == open_bag(bag).count("/keypoints")
-    assert score.matched_fraction >= MIN_MATCHED, score.text()
-    assert score.mean_pa_mpjpe_mm <= PA_MPJPE_BOUND_MM, score.text()
+    assert_accurate(score, "demo7s")
     # Both people were fitted at some point (the second enters near the end).
     people = Counter(len(f.joints) for f in read_joint_frames(out, "/mfpm/joints"))
     assert people[2] > 0
+
+
+def test_a_wrong_focal_length_shows_in_depth_not_in_pa_mpjpe(demo_replay, tmp_path):
+    """The same 7 s with a CameraInfo whose focal length is 1.5x the true one (a wrong
+    calibration): the people are fitted 1.5x too far away, which PA-MPJPE (after similarity
+    alignment) cannot see and the depth check does."""
+    from mfpm_ros.bags.mcap_io import BagWriter
+
+    bag, _, _ = demo_replay
+    miscalibrated, out = tmp_path / "miscalibrated.mcap", tmp_path / "fit.mcap"
+    with BagWriter(miscalibrated) as writer:
+        for m in open_bag(bag).messages():
+            if m.topic == "/camera_info":
+                k = list(m.msg.k)
+                k[0], k[4] = 1.5 * k[0], 1.5 * k[4]
+                m.msg.k = k
+                writer.write(m.topic, m.msg, m.log_time_ns, m.type_name)
+            else:
+                writer.write(m.topic, m.raw, m.log_time_ns, m.type_name)
+    run_replay(miscalibrated, out, "--no-mesh")
+    score = evaluate(read_joint_frames(out, "/mfpm/joints"),
+                     read_joint_frames(bag, "/ground_truth/joints"), by="stamp")
+    pa, depth, absolute = BOUNDS["demo7s"]
+    assert score.matched_fraction >= MIN_MATCHED, score.text()
+    assert score.mean_pa_mpjpe_mm <= pa, score.text()
+    assert score.depth_bias == pytest.approx(0.5, abs=0.1), score.text()
+    assert score.mean_depth_error > depth and score.mean_mpjpe_mm > absolute, score.text()
 
 
 def test_output_reads_with_rosbags(demo_replay):
@@ -146,8 +186,7 @@ def test_third_party_bags_replay(tmp_path, name, input_type):
     joints = read_joint_frames(out, "/mfpm/joints")
     assert [f.stamp_ns for f in joints] == stamps
     score = evaluate(joints, read_joint_frames(bag, "/ground_truth/joints"), by="stamp")
-    assert score.matched_fraction >= MIN_MATCHED, score.text()
-    assert score.mean_pa_mpjpe_mm <= PA_MPJPE_BOUND_MM, score.text()
+    assert_accurate(score, name)
 
 
 def test_input_type_comes_from_the_topic_type(tmp_path):

@@ -1,0 +1,124 @@
+"""The node's pipeline (mfpm_ros.ros.pipeline.Pipeline, what mfpm_node and mfpm_replay run) on
+keypoint messages, without DDS: the mesh schedule and marker lifetimes, `max_people` and
+`keypoint_layout`. The fits are real (the shipped open model); the keypoints come from the
+benchmark's generator without detector noise, with the true camera."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mfpm_ros.bench.metrics import pa_mpjpe
+from mfpm_ros.ros.pipeline import Pipeline, PipelineSettings
+from msg_adapters.inputs import AdapterError
+from node_helpers import CAMERA_PARAMETERS, float32_message, joints_array, pose_array_message, sequence
+
+FRAME_NS = 1_000_000_000 // 30         # 30 Hz
+
+
+def pipeline(**settings) -> Pipeline:
+    return Pipeline(PipelineSettings(**{**CAMERA_PARAMETERS, **settings}))
+
+
+def markers(output):
+    from rclpy.serialization import deserialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    return deserialize_message(output.markers, MarkerArray).markers
+
+
+def lifetime_s(marker) -> float:
+    return marker.lifetime.sec + marker.lifetime.nanosec * 1e-9
+
+
+def has_mesh(output) -> bool:
+    return any(m.ns == "mesh" for m in markers(output))
+
+
+@pytest.fixture(scope="module")
+def mesh_pipeline():
+    return pipeline(input_type="pose_array", mesh_rate_hz=10.0, marker_lifetime_s=0.1)
+
+
+def run(pipe: Pipeline, stamps: list[int]) -> list:
+    """One person's frames (the Chatting sequence, cycled) at the given stamps."""
+    seq = sequence()
+    return [pipe.process(pose_array_message(seq.frames[i % len(seq.frames)].keypoints, stamp, "cam"), 0)
+            for i, stamp in enumerate(stamps)]
+
+
+def test_mesh_follows_a_fixed_schedule_in_stamp_time(mesh_pipeline):
+    # 30 Hz in, 10 Hz mesh: exactly every third frame for the whole second (stamps rounded to
+    # whole nanoseconds put some third frames a nanosecond short of 1/10 s: a schedule without
+    # tolerance would skip them and give 7.5 Hz). Then 25 Hz in: 10 meshes a second still.
+    start = 5_000_000_000
+    outputs = run(mesh_pipeline, [start + round(i * 1e9 / 30) for i in range(30)])
+    assert [i for i, out in enumerate(outputs) if has_mesh(out)] == list(range(0, 30, 3))
+    start_25 = start + 2_000_000_000
+    outputs = run(mesh_pipeline, [start_25 + i * 40_000_000 for i in range(25)])
+    assert sum(has_mesh(out) for out in outputs) == 10
+    assert has_mesh(outputs[0])                      # the first frame after a pause has one
+
+
+def test_mesh_after_a_stamp_goes_backwards_and_lifetimes(mesh_pipeline):
+    start = 20_000_000_000
+    first = run(mesh_pipeline, [start, start + FRAME_NS])
+    assert [has_mesh(out) for out in first] == [True, False]
+    # A bag loop: the stamp goes back; the mesh clock restarts at once.
+    [again] = run(mesh_pipeline, [start - 10 * FRAME_NS])
+    assert has_mesh(again)
+    # Joints and skeleton live marker_lifetime_s; the mesh two mesh periods (it is replaced
+    # only every period, and must not flicker off in between).
+    for marker in markers(again):
+        expected = 0.2 if marker.ns == "mesh" else 0.1
+        assert lifetime_s(marker) == pytest.approx(expected), marker.ns
+
+
+def test_no_mesh_when_off_or_at_rate_zero():
+    seq = sequence()
+    for settings in ({"publish_mesh": False}, {"mesh_rate_hz": 0.0}):
+        pipe = pipeline(input_type="pose_array", **settings)
+        outputs = [pipe.process(pose_array_message(seq.frames[i].keypoints, 1_000 + i * FRAME_NS, "cam"), 0)
+                   for i in range(4)]
+        assert not any(has_mesh(out) for out in outputs), settings
+        assert all({"joints", "skeleton"} <= {m.ns for m in markers(out)} for out in outputs)
+
+
+def test_max_people_keeps_the_most_confident():
+    seq = sequence(people=3, view_deg=0.0)
+    frame = seq.frames[0]
+    keypoints = frame.keypoints.copy()
+    assert keypoints.shape[0] == 3
+    keypoints[1, :, 2] *= 0.4                       # the middle person is the least sure
+    pipe = pipeline(input_type="pose_array", max_people=2, publish_mesh=False)
+    out = pipe.process(pose_array_message(keypoints, 1_000, "cam"), 0)
+    fitted = joints_array(out.joints)
+    assert fitted.shape == (2, 25, 3)
+    # The two kept are people 0 and 2, in their input order.
+    for got, truth in zip(fitted, frame.joints3d[[0, 2]]):
+        assert np.linalg.norm(got[8] - truth[8]) < 0.15 * truth[8, 2]
+        assert pa_mpjpe(got, truth) < 80.0
+    assert pipe.stats.people_truncated == 1
+    assert pipe.stats.summary()["people_over_max"] == 1
+    everyone = pipeline(input_type="pose_array", publish_mesh=False)
+    assert joints_array(everyone.process(pose_array_message(keypoints, 1_000, "cam"), 0).joints).shape[0] == 3
+
+
+@pytest.mark.parametrize("layout", ["body25", "coco17", "coco18"])
+def test_keypoint_layout_names_the_order_or_refuses(layout):
+    """Each layout's message is fitted the same with `auto` (from the count) and with its own
+    name, accurately; named as any other layout it is refused with the reason and counted."""
+    seq = sequence(layout=layout)
+    msg = float32_message(seq.frames[0].keypoints)
+    fits = {}
+    for setting in ("auto", layout):
+        pipe = pipeline(keypoint_layout=setting, publish_mesh=False)
+        fits[setting] = joints_array(pipe.process(msg, 1_000).joints)
+    np.testing.assert_allclose(fits["auto"], fits[layout], atol=1e-9)
+    assert fits[layout].shape == (1, 25, 3)
+    assert pa_mpjpe(fits[layout][0], seq.frames[0].joints3d[0]) < 80.0
+    for other in {"body25", "coco17", "coco18"} - {layout}:
+        pipe = pipeline(keypoint_layout=other, publish_mesh=False)
+        with pytest.raises(AdapterError) as refused:
+            pipe.process(msg, 1_000)
+        assert other in str(refused.value), str(refused.value)
+        assert pipe.stats.rejected == 1 and pipe.stats.frames_fitted == 0
