@@ -25,6 +25,7 @@ LAYERS: dict[str, int] = {
     "mfpm_ros.bags": 4,
     "mfpm_ros.bench": 4,
     "mfpm_ros.tools": 5,
+    "mfpm_ros.testing": 5,           # runs the node and the bag tools, scores with bags.evaluate
 }
 OURS = ("mfpm_ros", "msg_adapters")
 

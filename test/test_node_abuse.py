@@ -8,6 +8,7 @@ none). Bounds are stated where they are asserted.
 """
 from __future__ import annotations
 
+import contextlib
 import shutil
 import threading
 import time
@@ -41,6 +42,28 @@ def nodes(ros_endpoint):
     }
     with started_nodes(ros_endpoint, {key: (*spec, []) for key, spec in specs.items()}) as started:
         yield started
+
+
+@contextlib.contextmanager
+def streaming(node, frames, rate_hz: float = 30.0):
+    """Publishes `frames` to the node at `rate_hz` from a thread while the block runs (the
+    thread is yielded: join it to wait for the last frame); stopped at the end of the block."""
+    stop = threading.Event()
+
+    def stream():
+        for msg in frames:
+            if stop.is_set():
+                return
+            node.publish(msg)
+            time.sleep(1 / rate_hz)
+
+    streamer = threading.Thread(target=stream, daemon=True)
+    streamer.start()
+    try:
+        yield streamer
+    finally:
+        stop.set()
+        streamer.join(5)
 
 
 def _pose_frames(count: int, first_stamp: int, period_ns: int = 33_333_333):
@@ -177,9 +200,9 @@ def test_stamps_going_backwards_or_jumping(nodes):
 
 def test_parameters_changed_while_fitting(nodes, tmp_path):
     """set_parameters on the model, the head term and the mesh rate while frames stream in:
-    each change is applied between two frames (no frame is lost or half-configured), invalid
-    values are refused, and a model file that exists but does not load leaves the previous model
-    in use."""
+    no frame is lost and each change is logged as applied (that no frame is fitted with a
+    change half applied, the next test shows), invalid values are refused, and a model file
+    that exists but does not load leaves the previous model in use."""
     from mfpm_ros.model.body_model import open_model_path
 
     node = nodes["abuse"]
@@ -191,18 +214,7 @@ def test_parameters_changed_while_fitting(nodes, tmp_path):
     frames = _pose_frames(300, START_NS + 300_000_000_000)    # 10 s at 30 Hz
     log_before = len(node.process.output())
     node.clear()
-    stop = threading.Event()
-
-    def stream():
-        for msg in frames:
-            if stop.is_set():
-                return
-            node.publish(msg)
-            time.sleep(1 / 30)
-
-    streamer = threading.Thread(target=stream, daemon=True)
-    streamer.start()
-    try:
+    with streaming(node, frames) as streamer:
         wait_until(lambda: len(node.joints) >= 10, 60, "fits before the first change")
         changes = [
             {"use_head_term": False}, {"mesh_rate_hz": 2.0}, {"model_path": str(model_copy)},
@@ -225,9 +237,6 @@ def test_parameters_changed_while_fitting(nodes, tmp_path):
                    "model_path reverted after the broken file")
         streamer.join(30)
         node.wait_outputs(len(frames), timeout_s=180, markers=False)
-    finally:
-        stop.set()
-        streamer.join(5)
     assert [stamp_ns(j.header) for j in node.joints] == [stamp_ns(f.header) for f in frames]
     assert all(len(j.poses) == 25 and all_finite(j) for j in node.joints)
     assert all(all_finite(m) for m in node.last_markers(10))
@@ -266,30 +275,18 @@ def test_a_set_of_changes_is_applied_between_two_frames(nodes):
                                  START_NS + 500_000_000_000 + 33_333_333 * i, "cam")
               for i in range(150)]
     node.clear()
-    stop = threading.Event()
-
-    def stream():
-        for msg in frames:
-            if stop.is_set():
-                return
-            node.publish(msg)
-            time.sleep(1 / 30)
-
-    streamer = threading.Thread(target=stream, daemon=True)
-    streamer.start()
     requests = 0
     try:
-        for target in (new, old, new, old):
-            previous = len(node.joints)
-            wait_until(lambda: len(node.joints) >= previous + 8, 120, "frames between the changes")
-            result = node.set_parameters_atomically(**target)
-            assert result.successful, result.reason
-            requests += 1
-        streamer.join(60)
-        node.wait_outputs(len(frames), timeout_s=180)
+        with streaming(node, frames) as streamer:
+            for target in (new, old, new, old):
+                previous = len(node.joints)
+                wait_until(lambda: len(node.joints) >= previous + 8, 120, "frames between the changes")
+                result = node.set_parameters_atomically(**target)
+                assert result.successful, result.reason
+                requests += 1
+            streamer.join(60)
+            node.wait_outputs(len(frames), timeout_s=180)
     finally:
-        stop.set()
-        streamer.join(5)
         node.set_parameters_atomically(**old, publish_mesh=True)
 
     reference_depth = float(np.mean(joints_array(node.joints[0])[:, 8, 2]))
