@@ -221,33 +221,36 @@ def _check_ground_truth(path: Path, input_type: str, model, layer) -> None:
     smpl = {m.log_time_ns: m.msg for m in bag.messages([TOPIC_GT_SMPL])}
     camera = {m.log_time_ns: m.msg for m in bag.messages([TOPIC_CAMERA_INFO])}
     assert set(truth) == set(smpl) == set(camera) and truth
-    errors, compared = [], 0
+    times = sorted(truth)
+    params = [np.asarray(smpl[t].data, dtype=np.float64).reshape(-1, 85) for t in times]
+    recorded = np.concatenate([np.array([[q.position.x, q.position.y, q.position.z]
+                                         for q in truth[t].poses]).reshape(-1, 25, 3) for t in times])
+    # All people of all frames through smplx at once.
+    recomputed = _body25_from_smplx(model, layer, np.concatenate(params))
+    # The parameters travel as float32: their rounding moves a joint by micrometres.
+    np.testing.assert_allclose(recorded, recomputed, atol=2e-5)
+    first = dict(zip(times, np.cumsum([0] + [len(p) for p in params[:-1]])))
+    count = {t: len(p) for t, p in zip(times, params)}
+    errors = []
     for m in bag.messages([TOPIC_KEYPOINTS]):
         t = m.log_time_ns
-        params = np.asarray(smpl[t].data, dtype=np.float64).reshape(-1, 85)
-        recorded = np.array([[q.position.x, q.position.y, q.position.z] for q in truth[t].poses]).reshape(-1, 25, 3)
-        assert recorded.shape[0] == params.shape[0]
-        if not len(params):
+        if not count[t]:
             continue
-        recomputed = _body25_from_smplx(model, layer, params)
-        # The parameters travel as float32: their rounding moves a joint by micrometres.
-        np.testing.assert_allclose(recorded, recomputed, atol=2e-5)
+        people = recomputed[first[t]:first[t] + count[t]]
         k = np.asarray(camera[t].k).reshape(3, 3)
         frame = to_frame(input_type, m.msg, image_size=(camera[t].width, camera[t].height))
-        names = LAYOUTS[frame.layout]
-        rows = [LAYOUTS["body25"].index(n) for n in names]
-        projected = np.einsum("ij,pkj->pki", k, recomputed[:, rows])
+        rows = [LAYOUTS["body25"].index(n) for n in LAYOUTS[frame.layout]]
+        projected = np.einsum("ij,pkj->pki", k, people[:, rows])
         uv = projected[..., :2] / projected[..., 2:]
         # Each detected person is one of the true people (yolo/hri may carry fewer people).
         for person in frame.keypoints:
             seen = person[:, 2] > 0
-            distance = [np.median(np.linalg.norm(person[seen, :2] - p[seen], axis=-1)) for p in uv]
-            errors.append(min(distance))
-            compared += 1
-    assert compared > 0
-    # Median per person of the keypoint-to-projection distance: Gaussian noise of 5 px gives
-    # ~6 px; a wrong camera, person order or joint map gives tens to hundreds.
-    assert np.median(errors) < 12.0, np.percentile(errors, [50, 90, 100])
+            errors.append(min(np.median(np.linalg.norm(person[seen, :2] - p[seen], axis=-1)) for p in uv))
+    assert errors
+    # Median over the people of their median keypoint-to-projection distance: measured 4.1-4.6
+    # px on these bags (Gaussian noise of 5 px at 720 px); a wrong camera, person order or
+    # joint map gives tens to hundreds.
+    assert np.median(errors) < 9.0, np.percentile(errors, [50, 90, 100])
 
 
 @pytest.mark.parametrize("input_type", ["float32_multiarray", "pose_array", "yolo",

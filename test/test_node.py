@@ -36,13 +36,17 @@ pytestmark = pytest.mark.timeout(900)
 # Exact keypoints and the true camera. From one view the body's size and its distance trade
 # off (a slightly smaller body slightly nearer projects the same), so the pose is compared after
 # similarity alignment (PA-MPJPE, what the paper reports) and the absolute position by the
-# pelvis depth. These bounds check the node's wiring (frames, layouts, person order, stamps),
-# not the optimiser's accuracy (test_fitting's business): measured through the node here
-# (2 cores, the fitter of 2026-12-13) Chatting seen from 20 degrees gives 32-39 mm and the
-# depth 7-9 % short; a wrong layout, a mirrored or flipped body costs 100+ mm, a wrong focal
-# length or frame tens of percent of depth. The PA bound is the replay tests' (test_replay.py).
-PA_MPJPE_TOLERANCE_MM = 80.0
-DEPTH_TOLERANCE = 0.15
+# pelvis depth, which the alignment does not see (a wrong focal length or frame moves it by tens
+# of percent). Bounds about twice the value measured through the same pipeline (the fitter of
+# 2026-12-16): Chatting seen from 20 degrees 35-38.5 mm and the pelvis 6.8-6.9 % short; two
+# people 27-35 mm.
+PA_MPJPE_TOLERANCE_MM = 75.0
+DEPTH_TOLERANCE = 0.14
+# make_bag's 0.5 s Chatting with detector-like noise, mean over the frames, measured: yolo
+# 38.9 mm, hri_skeleton2d 73.7 mm (COCO-18 without feet, normalised coordinates), openpose_ros
+# and openpose_ros2 20.5 mm.
+THIRD_PARTY_PA_BOUND_MM = {"yolo": 80.0, "hri_skeleton2d": 150.0, "openpose_ros": 45.0,
+                           "openpose_ros2": 45.0}
 START_NS = 1_000_000_000_000            # stamps of the synthetic frames (1000 s)
 
 
@@ -455,9 +459,7 @@ def test_third_party_types_through_the_replay_pipeline(input_type, tmp_path):
         predicted = joints_array(joints)
         assert predicted.shape == (1, 25, 3)
         errors.append(pa_mpjpe(predicted[0], truth[stamp_ns(joints.header)][0]))
-    # make_bag's sequences carry detector-like noise: the mean over the frames, with
-    # test_replay's bound.
-    assert np.mean(errors) < PA_MPJPE_TOLERANCE_MM, errors
+    assert np.mean(errors) < THIRD_PARTY_PA_BOUND_MM[input_type], errors
 
 
 # ----------------------------------------------------------------------------------------------

@@ -405,6 +405,6 @@ def test_face_landmarks_follow_anny_coco_keypoints_when_posed(posed_pair, arrays
         w = coco[name].double().numpy()
         theirs = np.einsum("v,bvi->bi", w / w.sum(), anny_vertices)
         errors[name] = np.linalg.norm(theirs - np.stack([o[name] for o in ours]), axis=-1)
-    # Measured: MEASURED_FACE.
+    print({k: (round(1000 * e.mean(), 3), round(1000 * e.max(), 3)) for k, e in errors.items()})
     assert max(e.mean() for e in errors.values()) < 0.002, {k: e.mean() for k, e in errors.items()}
     assert max(e.max() for e in errors.values()) < 0.005, {k: e.max() for k, e in errors.items()}

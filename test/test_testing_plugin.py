@@ -79,6 +79,7 @@ def test_documented_example_passes_fails_on_a_wrong_focal_length_and_runs_in_par
     assert failure is not None, output[-6000:]
     # Readable: the check that failed, by how much, and what usually causes it.
     message = failure.get("message", "")
+    print(f"the wrong focal length's failure:\n{message}")
     assert "pelvis depth error" in message and "too far" in message, message
     assert "focal_length_px" in message and "PA-MPJPE" not in message.split("measured:")[0], message
 
