@@ -165,6 +165,7 @@ def test_overload_5x_with_drop_policy_latest(nodes, ros):
         what="diagnostics: frames fitted + dropped = frames sent")
     assert int(after["dropped"]) - int(before["dropped"]) == count - len(answered)   # ...it said so
     # No queue can grow with drop_policy latest.
+    print(f"overload: {count} sent, {len(answered)} fitted, tail {tail}, RSS {rss_start_mb:.1f} -> {rss_end_mb:.1f} MB")
     assert rss_end_mb - rss_start_mb < RSS_BOUND_MB, (rss_start_mb, rss_end_mb)
 
 

@@ -14,10 +14,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 MINUTES = 1.0
 # Growth allowed between the end of the warm-up (20 % of the run: model, torch kernels and the
-# first fits have allocated by then) and the end. A leak of one keypoint message (~0.5 kB) or
-# one fit result per frame would be ~1-5 MB per minute at 30 Hz and is not caught here; the
-# bound catches a leak of meshes (~2 MB each at 10 Hz: 1 GB per minute) or of queued frames.
-RSS_GROWTH_BOUND_MB = 64.0
+# first fits have allocated by then) and the end: about twice the largest growth measured on
+# the 2-core machine (one minute: 665 -> 667 MB, +2 MB; 30 minutes: +3.9 MB, README). A leak of
+# one mesh per fitted frame (~1.4 MB, ~20 fits/s) would add hundreds of MB a minute, one
+# keypoint message per frame (~0.5 kB at 30 Hz) ~1 MB: the smallest leaks are below this.
+RSS_GROWTH_BOUND_MB = 8.0
 
 
 def test_soak_one_minute(tmp_path):
