@@ -24,8 +24,9 @@ from node_helpers import (all_finite, float32_message, joints_array, malformed_f
 pytestmark = pytest.mark.timeout(900)
 
 START_NS = 2_000_000_000_000
-# Resident memory growth of the overload node over ~8 s at 5x its fit rate (drop_policy latest).
-RSS_BOUND_MB = 100.0
+# Resident memory growth of the overload node over ~8 s at 5x its fit rate (drop_policy latest):
+# measured +3.2 MB (666.6 -> 669.8 MB, 150 frames sent, 47 fitted); bound about twice that.
+RSS_BOUND_MB = 8.0
 
 
 @pytest.fixture(scope="module")
@@ -165,7 +166,6 @@ def test_overload_5x_with_drop_policy_latest(nodes, ros):
         what="diagnostics: frames fitted + dropped = frames sent")
     assert int(after["dropped"]) - int(before["dropped"]) == count - len(answered)   # ...it said so
     # No queue can grow with drop_policy latest.
-    print(f"overload: {count} sent, {len(answered)} fitted, tail {tail}, RSS {rss_start_mb:.1f} -> {rss_end_mb:.1f} MB")
     assert rss_end_mb - rss_start_mb < RSS_BOUND_MB, (rss_start_mb, rss_end_mb)
 
 
@@ -242,7 +242,11 @@ def test_parameters_changed_while_fitting(nodes, tmp_path):
     assert all(len(j.poses) == 25 and all_finite(j) for j in node.joints)
     assert all(all_finite(m) for m in node.last_markers(10))
     log = node.process.output()[log_before:]
-    assert log.count("applied between frames") >= len(changes)
+    # Each changed setting is reported as applied (changes that arrive while a frame is being
+    # fitted are applied together, in one line, before the next frame).
+    applied = " ".join(line for line in log.splitlines() if "applied between frames" in line)
+    for name in {name for change in changes for name in change}:
+        assert f"{name}=" in applied, (name, applied)
     assert "parameter change refused, keeping the previous model" in log and str(broken) in log
     assert "Traceback" not in log
 
