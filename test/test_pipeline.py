@@ -49,11 +49,12 @@ def run(pipe: Pipeline, stamps: list[int]) -> list:
 
 
 def test_mesh_follows_a_fixed_schedule_in_stamp_time(mesh_pipeline):
-    # 30 Hz in, 10 Hz mesh: exactly every third frame for the whole second (stamps rounded to
-    # whole nanoseconds put some third frames a nanosecond short of 1/10 s: a schedule without
-    # tolerance would skip them and give 7.5 Hz). Then 25 Hz in: 10 meshes a second still.
+    # 30 Hz in, 10 Hz mesh: exactly every third frame for the whole second. A camera's 30 Hz
+    # stamps are 33,333,333 ns apart, so every third frame comes 1 ns before 1/10 s has passed:
+    # a schedule without tolerance would skip it and give 7.5 Hz. Then 25 Hz in: 10 meshes a
+    # second still.
     start = 5_000_000_000
-    outputs = run(mesh_pipeline, [start + round(i * 1e9 / 30) for i in range(30)])
+    outputs = run(mesh_pipeline, [start + i * FRAME_NS for i in range(30)])
     assert [i for i, out in enumerate(outputs) if has_mesh(out)] == list(range(0, 30, 3))
     start_25 = start + 2_000_000_000
     outputs = run(mesh_pipeline, [start_25 + i * 40_000_000 for i in range(25)])
