@@ -213,6 +213,7 @@ def test_parameters_changed_while_fitting(nodes, tmp_path):
     broken.write_bytes(b"\x00" * 64)
 
     frames = _pose_frames(300, START_NS + 300_000_000_000)    # 10 s at 30 Hz
+    initial = node.get_parameters("use_head_term", "mesh_rate_hz", "model_path", "use_orientation_term")
     log_before = len(node.process.output())
     node.clear()
     with streaming(node, frames) as streamer:
@@ -242,11 +243,15 @@ def test_parameters_changed_while_fitting(nodes, tmp_path):
     assert all(len(j.poses) == 25 and all_finite(j) for j in node.joints)
     assert all(all_finite(m) for m in node.last_markers(10))
     log = node.process.output()[log_before:]
-    # Each changed setting is reported as applied (changes that arrive while a frame is being
-    # fitted are applied together, in one line, before the next frame).
+    # Changes that arrive while a frame is being fitted (or the model is loading) are applied
+    # together before the next frame, a superseded one not at all: each setting ends at its last
+    # value, and the log says so.
     applied = " ".join(line for line in log.splitlines() if "applied between frames" in line)
-    for name in {name for change in changes for name in change}:
-        assert f"{name}=" in applied, (name, applied)
+    final = {name: value for change in changes for name, value in change.items()}
+    assert node.get_parameters(*final) == final
+    for name, value in final.items():
+        if value != initial[name]:
+            assert f"{name}={value!r}" in applied, (name, applied)
     assert "parameter change refused, keeping the previous model" in log and str(broken) in log
     assert "Traceback" not in log
 
