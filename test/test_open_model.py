@@ -405,6 +405,7 @@ def test_face_landmarks_follow_anny_coco_keypoints_when_posed(posed_pair, arrays
         w = coco[name].double().numpy()
         theirs = np.einsum("v,bvi->bi", w / w.sum(), anny_vertices)
         errors[name] = np.linalg.norm(theirs - np.stack([o[name] for o in ours]), axis=-1)
-    print({k: (round(1000 * e.mean(), 3), round(1000 * e.max(), 3)) for k, e in errors.items()})
-    assert max(e.mean() for e in errors.values()) < 0.002, {k: e.mean() for k, e in errors.items()}
-    assert max(e.max() for e in errors.values()) < 0.005, {k: e.max() for k, e in errors.items()}
+    # Measured (mean / max over the 20): nose 1.11 / 1.21 mm, eyes 0.33 / 0.66 mm, ears 0.64 /
+    # 0.74 mm; bounds about twice the worst.
+    assert max(e.mean() for e in errors.values()) < 0.0023, {k: e.mean() for k, e in errors.items()}
+    assert max(e.max() for e in errors.values()) < 0.0025, {k: e.max() for k, e in errors.items()}
