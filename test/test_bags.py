@@ -231,7 +231,7 @@ def _check_ground_truth(path: Path, input_type: str, model, layer) -> None:
     np.testing.assert_allclose(recorded, recomputed, atol=2e-5)
     first = dict(zip(times, np.cumsum([0] + [len(p) for p in params[:-1]])))
     count = {t: len(p) for t, p in zip(times, params)}
-    errors = []
+    errors, radial = [], []
     for m in bag.messages([TOPIC_KEYPOINTS]):
         t = m.log_time_ns
         if not count[t]:
@@ -243,14 +243,26 @@ def _check_ground_truth(path: Path, input_type: str, model, layer) -> None:
         projected = np.einsum("ij,pkj->pki", k, people[:, rows])
         uv = projected[..., :2] / projected[..., 2:]
         # Each detected person is one of the true people (yolo/hri may carry fewer people).
+        centre = k[:2, 2]
         for person in frame.keypoints:
             seen = person[:, 2] > 0
-            errors.append(min(np.median(np.linalg.norm(person[seen, :2] - p[seen], axis=-1)) for p in uv))
-    assert errors
+            distance = [np.median(np.linalg.norm(person[seen, :2] - p[seen], axis=-1)) for p in uv]
+            errors.append(min(distance))
+            # How far from the principal point each keypoint is against where the camera puts
+            # it: a focal length that is not the keypoints' camera scales all of these alike.
+            true = uv[int(np.argmin(distance))]
+            far = seen & (np.linalg.norm(true - centre, axis=-1) > 60.0)
+            radial += list(np.linalg.norm(person[far, :2] - centre, axis=-1)
+                           / np.linalg.norm(true[far] - centre, axis=-1))
+    assert errors and radial
     # Median over the people of their median keypoint-to-projection distance: measured 4.1-4.6
     # px on these bags (Gaussian noise of 5 px at 720 px); a wrong camera, person order or
     # joint map gives tens to hundreds.
     assert np.median(errors) < 9.0, np.percentile(errors, [50, 90, 100])
+    # The keypoints' scale about the principal point against the projection's: measured within
+    # 0.5 % of 1 (the worst: 0.5 s of one person near the centre); a CameraInfo 5 % off the
+    # camera that made the keypoints gives 5 %, which the distances above hide in the noise.
+    assert abs(np.median(radial) - 1) < 0.01, np.median(radial)
 
 
 @pytest.mark.parametrize("input_type", ["float32_multiarray", "pose_array", "yolo",
