@@ -15,10 +15,11 @@ REPO = Path(__file__).resolve().parents[1]
 MINUTES = 1.0
 # Growth allowed between the end of the warm-up (20 % of the run: model, torch kernels and the
 # first fits have allocated by then) and the end: about twice the largest growth measured on
-# the 2-core machine (one minute: 665 -> 667 MB, +2 MB; 30 minutes: +3.9 MB, README). A leak of
-# one mesh per fitted frame (~1.4 MB, ~20 fits/s) would add hundreds of MB a minute, one
-# keypoint message per frame (~0.5 kB at 30 Hz) ~1 MB: the smallest leaks are below this.
-RSS_GROWTH_BOUND_MB = 8.0
+# the 2-core machine (one minute: +2 MB at load 4-7, +7.5 MB (671 -> 679 MB) at load 14 with
+# fewer fits; 30 minutes: +3.9 MB). A leak of one mesh per fitted frame (~1.4 MB, ~20 fits/s)
+# would add hundreds of MB a minute; one keypoint message per frame (~0.5 kB at 30 Hz) ~1 MB
+# is below this.
+RSS_GROWTH_BOUND_MB = 16.0
 
 
 def test_soak_one_minute(tmp_path):
