@@ -110,6 +110,7 @@ def test_record_and_play_stop_cleanly_on_signals(short_bag, tmp_path, ros_proces
     recorder = ros_process(record(out, "--topics", "/camera_info"))
     player = ros_process(play(short_bag, "--loop", "--topics", "/camera_info"))
     wait_for_line(recorder, "recording /camera_info")
+    wait_for_line(recorder, "first message on /camera_info")
     wait_until(lambda: len(heard) >= 10, RUN_TIMEOUT_S, "camera_info to flow")
     assert recorder.stop(sig) == 0, log(recorder)
     assert player.stop(sig) == 0, log(player)

@@ -285,6 +285,9 @@ class Recorder:
             self.writer.write(topic, raw, received, publish_time_ns=published)
             self.counts[topic] += 1
             self.last_message_s[topic] = time.monotonic()
+            if self.counts[topic] == 1:
+                # Subscribed is not yet matched: this line says the topic really arrives.
+                _say("mfpm_record", f"first message on {topic}")
         return on_message
 
     def subscribed_all(self) -> bool:
