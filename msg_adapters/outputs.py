@@ -27,7 +27,6 @@ import colorsys
 import math
 import numbers
 import operator
-import struct
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
@@ -35,6 +34,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseArray, Quaternion
 from std_msgs.msg import ColorRGBA, Float32MultiArray, Header, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
+
+from msg_adapters.cdr import CdrWriter
 
 JOINT_COUNT = 25  # BODY_25
 
@@ -292,52 +293,6 @@ def build_markers(results, stamp_ns: int, frame_id: str, faces, lifetime_s: floa
     return MarkerArray(markers=markers)
 
 
-class _CdrWriter:
-    """Plain little-endian CDR as rmw_fastrtps / rclpy.serialization write it: a 4-byte
-    encapsulation header, then each primitive aligned to its own size, counted from the end of
-    that header."""
-
-    def __init__(self):
-        self._chunks = [b"\x00\x01\x00\x00"]
-        self._size = 0
-
-    def _add(self, data: bytes, alignment: int) -> None:
-        pad = -self._size % alignment
-        if pad:
-            self._chunks.append(b"\x00" * pad)
-        self._chunks.append(data)
-        self._size += pad + len(data)
-
-    def int32(self, value: int) -> None:
-        self._add(struct.pack("<i", value), 4)
-
-    def uint32(self, value: int) -> None:
-        self._add(struct.pack("<I", value), 4)
-
-    def boolean(self, value: bool) -> None:
-        self._add(b"\x01" if value else b"\x00", 1)
-
-    def float32s(self, values) -> None:
-        self._add(struct.pack(f"<{len(values)}f", *values), 4)
-
-    def float64s(self, values) -> None:
-        self._add(struct.pack(f"<{len(values)}d", *values), 8)
-
-    def string(self, text: str) -> None:
-        data = text.encode("utf-8")
-        self.uint32(len(data) + 1)
-        self._add(data + b"\x00", 1)
-
-    def point_sequence(self, points: np.ndarray) -> None:
-        """geometry_msgs/Point[] from (N, 3) float64: a count, then 3N doubles."""
-        self.uint32(len(points))
-        if len(points):
-            self._add(np.ascontiguousarray(points, dtype="<f8").tobytes(), 8)
-
-    def getvalue(self) -> bytes:
-        return b"".join(self._chunks)
-
-
 # The Marker fields, in order, that build_markers_cdr encodes (visualization_msgs in Jazzy).
 _MARKER_FIELDS = ("header", "ns", "id", "type", "action", "pose", "scale", "color", "lifetime",
                   "frame_locked", "points", "colors", "texture_resource", "texture",
@@ -360,7 +315,7 @@ def build_markers_cdr(results, stamp_ns: int, frame_id: str, faces, lifetime_s: 
     lifetimes = _lifetimes(lifetime_s, mesh_lifetime_s)
     frame_id = str(frame_id)
     specs = _marker_specs(results, faces, with_mesh)
-    cdr = _CdrWriter()
+    cdr = CdrWriter()
     cdr.uint32(len(specs))
     for spec in specs:
         cdr.int32(sec)

@@ -30,7 +30,7 @@ def tiny_bag(tmp_path_factory) -> Path:
     """Two topics, three messages, every MCAP section (header, schemas, channels, a chunk,
     message indexes, summary, footer): small enough to cut at every single byte."""
     path = tmp_path_factory.mktemp("bags") / "tiny.mcap"
-    with BagWriter(path, deterministic=True) as writer:
+    with BagWriter(path) as writer:
         for t in (1, 2):
             writer.write("/a", {"data": [float(t)] * 4}, t, "std_msgs/msg/Float32MultiArray")
         writer.write("/b", {"data": "x"}, 3, "std_msgs/msg/String")

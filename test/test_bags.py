@@ -243,15 +243,13 @@ def test_writer_encodes_objects_dicts_and_bytes_alike(tmp_path):
         writer.write("/a", msg, 10, "std_msgs/Float32MultiArray")   # short type names accepted
         writer.write("/a", as_dict, 20)
         writer.write("/a", serialize_message(msg), 30)
-    with BagWriter(tmp_path / "d.mcap", deterministic=True) as writer:
-        writer.write("/a", msg, 10, "std_msgs/msg/Float32MultiArray")
     got = list(open_bag(path).messages())
     assert [m.log_time_ns for m in got] == [10, 20, 30]
     assert all(m.msg == msg and m.type_name == "std_msgs/msg/Float32MultiArray" for m in got)
-    # Same bytes, up to rclpy's uninitialised alignment padding (the deterministic writer
-    # zeroes it): equal length, equal decoded message.
+    # The object and the dict give the same bytes (padding zeroed by both encoders); rclpy's
+    # bytes, stored as given, have the same length and decode to the same message.
+    assert got[0].raw == got[1].raw
     assert len({len(m.raw) for m in got}) == 1
-    assert list(open_bag(tmp_path / "d.mcap").messages())[0].raw == got[1].raw
 
 
 def test_writer_leaves_nothing_behind_on_error(tmp_path):

@@ -84,7 +84,7 @@ def make_bag(output: str, *, sequence: str, people: int | None = None, seconds: 
     image_size = (seq.fit_camera.width, seq.fit_camera.height)
     keypoint_type = message_type_name(input_type)
     counts = {TOPIC_CAMERA_INFO: 0, TOPIC_KEYPOINTS: 0, TOPIC_GT_JOINTS: 0, TOPIC_GT_SMPL: 0}
-    with BagWriter(output, deterministic=True) as bag:
+    with BagWriter(output) as bag:
         # Register the topics up front so every bag lists all four, even if a topic stays empty.
         bag.add_topic(TOPIC_CAMERA_INFO, "sensor_msgs/msg/CameraInfo")
         bag.add_topic(TOPIC_KEYPOINTS, keypoint_type)

@@ -91,18 +91,6 @@ def _is_rclpy_message(obj: Any) -> bool:
     return hasattr(type(obj), "_TYPE_SUPPORT") and hasattr(type(obj), "get_fields_and_field_types")
 
 
-def _plain(value: Any) -> Any:
-    """An rclpy message as nested dicts/lists that mcap_ros2's encoder takes (it refuses the
-    numpy arrays rclpy uses for fixed-size numeric fields)."""
-    if _is_rclpy_message(value):
-        return {name: _plain(getattr(value, name)) for name in value.get_fields_and_field_types()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if hasattr(value, "tolist") and not isinstance(value, (bytes, bytearray)):
-        return value.tolist()   # numpy arrays, array.array
-    return value
-
-
 def schema_text(type_name: str) -> str:
     """The full ros2msg schema text (the project's one source: msg_adapters.schemas)."""
     from msg_adapters.schemas import ros2msg_schema
@@ -143,15 +131,15 @@ class BagWriter:
     renamed onto `path` by `close()`, so a failure (or `abort()`) never leaves a partial bag
     behind. Use as a context manager: an exception inside the block aborts.
 
-    deterministic: encode message objects with mcap_ros2's schema-driven encoder (pure Python,
-    alignment padding zeroed) instead of rclpy's serializer, which leaves padding bytes
-    uninitialised; the same messages then give the same file, byte for byte (committed bags).
+    Message objects are encoded with msg_adapters.cdr.serialize_message (rclpy's bytes with the
+    alignment padding zeroed, where rclpy leaves it uninitialised), plain dicts of types without
+    an installed package with mcap_ros2's schema-driven encoder (padding zeroed too): the same
+    messages always give the same file, byte for byte.
     """
 
     def __init__(self, path: str | os.PathLike, *, compression: CompressionType = CompressionType.ZSTD,
-                 chunk_size: int = CHUNK_SIZE, deterministic: bool = False) -> None:
+                 chunk_size: int = CHUNK_SIZE) -> None:
         self.path = Path(path)
-        self.deterministic = deterministic
         if self.path.is_dir():
             raise BagError(self.path, "is a directory; give a .mcap file name")
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -196,17 +184,15 @@ class BagWriter:
         return entry[1] if entry else None
 
     def serialize(self, msg: Any, type_name: str) -> bytes:
-        """CDR bytes for an rclpy message (rclpy's own serializer), or for a dict / attribute
-        object of a type without an installed package (mcap_ros2's encoder from the schema;
-        the bytes are the same either way, except for rclpy's uninitialised padding)."""
+        """CDR bytes, alignment padding zeroed, for a generated message object
+        (msg_adapters.cdr), or for a dict / attribute object of a type without an installed
+        package (mcap_ros2's encoder from the schema); bytes are taken as they are."""
         if isinstance(msg, (bytes, bytearray, memoryview)):
             return bytes(msg)
-        if _is_rclpy_message(msg) and not self.deterministic:
-            from rclpy.serialization import serialize_message
+        if _is_rclpy_message(msg):
+            from msg_adapters.cdr import serialize_message
 
             return serialize_message(msg)
-        if _is_rclpy_message(msg):
-            msg = _plain(msg)
         type_name = normalize_type_name(type_name)
         encoder = self._encoders.get(type_name)
         if encoder is None:

@@ -93,13 +93,17 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-mesh", action="store_true", help="no mesh markers (joints and smpl only)")
     p.add_argument("--copy-input", action="store_true",
                    help="also copy every message of the input bag into the output")
+    p.add_argument("--with-timing", action="store_true",
+                   help="put the measured fit latencies into /diagnostics (without it, two "
+                        "replays of one bag give byte-identical files)")
     return p
 
 
 def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
            input_type: str | None = None, camera_info_topic: str | None = "/camera_info",
            camera_info_required: bool = False, model: str = "", mesh: bool = True,
-           copy_input: bool = False, progress: bool = False) -> ReplaySummary:
+           copy_input: bool = False, timing: bool = False,
+           progress: bool = False) -> ReplaySummary:
     """Replays `bag_path` into `output`. Raises BagError for the input bag, ValueError for a
     bad option, ModelFileError for a bad model; nothing is left at `output` then."""
     from msg_adapters.inputs import INPUT_TYPES, AdapterError, message_type_name
@@ -172,10 +176,11 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
             for kind, msg in (("joints", out.joints), ("smpl", out.smpl), ("markers", out.markers)):
                 _write(writer, kind, msg, m.log_time_ns)
             if last_diagnostics_ns is None or m.log_time_ns - last_diagnostics_ns >= DIAGNOSTICS_PERIOD_NS:
-                _write(writer, "diagnostics", pipeline.diagnostics(m.log_time_ns), m.log_time_ns)
+                _write(writer, "diagnostics", pipeline.diagnostics(m.log_time_ns, timing=timing),
+                       m.log_time_ns)
                 last_diagnostics_ns = m.log_time_ns
         if summary.frames:
-            _write(writer, "diagnostics", pipeline.diagnostics(log_ns), log_ns)
+            _write(writer, "diagnostics", pipeline.diagnostics(log_ns, timing=timing), log_ns)
     bar.close()
     summary.wall_s = time.perf_counter() - started
     return summary
@@ -210,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
                          input_type=args.input_type,
                          camera_info_topic=args.camera_info_topic or "/camera_info",
                          camera_info_required=args.camera_info_topic is not None, model=args.model,
-                         mesh=not args.no_mesh, copy_input=args.copy_input, progress=True)
+                         mesh=not args.no_mesh, copy_input=args.copy_input,
+                         timing=args.with_timing, progress=True)
     except (BagError, ValueError) as error:     # ModelFileError is a ValueError
         print(f"mfpm_replay: error: {error}", file=sys.stderr)
         return 1

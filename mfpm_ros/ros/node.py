@@ -44,6 +44,7 @@ from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Float32MultiArray
 from visualization_msgs.msg import MarkerArray
 
+from msg_adapters.cdr import serialize_message
 from msg_adapters.inputs import AdapterError, message_class
 from mfpm_ros.model.safe_pickle import ModelFileError
 from mfpm_ros.ros.fast_dds import configure_fast_dds
@@ -235,8 +236,8 @@ class MfpmNode(Node):
         if dropped:
             self.pipeline.count_dropped(dropped)
         if diagnostics_due:
-            self._diagnostics_pub.publish(
-                self.pipeline.diagnostics(self.get_clock().now().nanoseconds))
+            self._diagnostics_pub.publish(serialize_message(
+                self.pipeline.diagnostics(self.get_clock().now().nanoseconds)))
 
     def _apply_settings(self, settings: PipelineSettings) -> None:
         previous = self.pipeline.settings
@@ -276,8 +277,10 @@ class MfpmNode(Node):
                     throttle_duration_sec=WARN_EVERY_S)
             return
         # Joints first: they are what planners wait for; the markers (maybe a mesh) are bigger.
-        self._joints_pub.publish(output.joints)
-        self._smpl_pub.publish(output.smpl)
+        # Published as CDR bytes with zeroed padding (rclpy would leave it uninitialised), so a
+        # recording of the node is as reproducible as mfpm_replay's output.
+        self._joints_pub.publish(serialize_message(output.joints))
+        self._smpl_pub.publish(serialize_message(output.smpl))
         self._markers_pub.publish(output.markers)
 
     # -- shutdown ------------------------------------------------------------------------------

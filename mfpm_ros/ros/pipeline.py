@@ -70,6 +70,9 @@ class PipelineSettings:
                          use_orientation_term=self.use_orientation_term)
 
 
+# The /diagnostics figures measured with the wall clock.
+TIMING_KEYS = ("fit_latency_mean_ms", "fit_latency_p95_ms")
+
 # Settings whose change needs a new model / fitter rather than a new config.
 _MODEL_SETTINGS = ("model_path", "gmm_path", "device")
 
@@ -256,9 +259,14 @@ class Pipeline:
         kept_ids = [track_ids[i] for i in keep] if track_ids is not None else None
         return keypoints[keep], kept_ids
 
-    def diagnostics(self, stamp_ns: int):
-        """diagnostic_msgs/DiagnosticArray with the counters and the latest energies."""
+    def diagnostics(self, stamp_ns: int, *, timing: bool = True):
+        """diagnostic_msgs/DiagnosticArray with the counters and the latest energies.
+        timing=False leaves out the wall-clock fit latencies, the only figures that differ
+        between two runs over the same input (a replay's output is then reproducible)."""
         summary = self.stats.summary()
+        if not timing:
+            for key in TIMING_KEYS:
+                summary.pop(key)
         summary["model"] = self.model_name
         summary["input_type"] = self.settings.input_type
         warning = ""
