@@ -18,14 +18,17 @@ mfpm:
     focal_length_px: 1000.0
     image_width: 1280
     image_height: 720
-    # Frame id of the outputs for inputs without a header (float32_multiarray).
-    camera_frame: camera
+    # Optical frame id of the outputs for inputs without a header (float32_multiarray), until a
+    # CameraInfo gives one.
+    camera_frame: camera_optical_frame
     # MFPM energy terms.
     use_head_term: true
     use_orientation_term: true
     # Mesh markers (namespace `mesh`), at most mesh_rate_hz so the mesh never caps the joint rate.
     publish_mesh: true
     mesh_rate_hz: 10.0
+    # Mesh opacity (1 = opaque; translucent meshes make viewers turn depth writes off).
+    mesh_alpha: 1.0
     # Marker lifetime in seconds so stale bodies disappear (0 = forever).
     marker_lifetime_s: 0.5
     max_people: 10
@@ -36,3 +39,8 @@ mfpm:
     drop_policy: latest
     # cpu | cuda
     device: cpu
+    # Broadcast camera_link -> camera_frame (and world -> camera_link when camera_height_m > 0)
+    # on /tf_static, for viewing without a URDF; needs tf2_msgs (read-only).
+    publish_camera_tf: false
+    camera_height_m: 0.0
+    camera_pitch_deg: 0.0

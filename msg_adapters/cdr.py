@@ -93,7 +93,7 @@ def serialize_message(msg) -> bytes:
     """CDR bytes of a generated ROS 2 message object, padding zeroed. Equal to
     rclpy.serialization.serialize_message(msg) wherever that one is defined."""
     writer = CdrWriter()
-    _write_message(writer, msg)
+    write_message(writer, msg)
     return writer.getvalue()
 
 
@@ -108,7 +108,7 @@ def _fields(cls) -> tuple[tuple[str, object], ...]:
     return tuple(zip(slots[:len(types)], types))
 
 
-def _write_message(writer: CdrWriter, msg) -> None:
+def write_message(writer: CdrWriter, msg) -> None:
     fields = _fields(type(msg))
     if not fields:
         # An empty .msg is generated with one uint8 member (structure_needs_at_least_one_member).
@@ -134,7 +134,7 @@ def _write_value(writer: CdrWriter, field_type, value) -> None:
             raise TypeError("wstring fields are not supported")
         writer.string(value)
     elif isinstance(field_type, idl.NamespacedType):
-        _write_message(writer, value)
+        write_message(writer, value)
     elif isinstance(field_type, idl.AbstractNestedType):
         if isinstance(field_type, idl.AbstractSequence):
             writer.uint32(len(value))

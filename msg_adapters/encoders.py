@@ -11,7 +11,9 @@ import array
 
 import numpy as np
 
-CAMERA_FRAME = "camera"
+# The optical frame's id (REP-103 `_optical` suffix; msg_adapters.frames puts `camera_link` and
+# `world` above it).
+CAMERA_FRAME = "camera_optical_frame"
 # yolo_ros only sends keypoints whose score passes its threshold (default 0.5).
 YOLO_KEYPOINT_THRESHOLD = 0.5
 

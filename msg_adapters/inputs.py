@@ -297,6 +297,17 @@ def _sanitise(keypoints: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # One reader per message type: (msg, requested layout or None, image size or None) -> frame.
 
+def _stride_convention(sizes: list[int]) -> str:
+    """What std_msgs/MultiArrayLayout means by a stride, with the values for these sizes: a
+    publisher that copied numpy's element strides (e.g. 75, 3, 1) sees what to send instead."""
+    expected = [math.prod(sizes[i:]) for i in range(len(sizes))]
+    listed = ", ".join(f"dim[{i}].stride = {value}" for i, value in enumerate(expected))
+    shape = " x ".join(str(size) for size in sizes)
+    return (f"std_msgs/MultiArrayLayout strides are dim[i].stride = the product of the sizes of "
+            f"dims i..n-1 (not numpy's per-element strides): for {shape} send {listed} "
+            f"(or dim[1].stride = dim[2].stride = 0 for densely packed data)")
+
+
 def _from_float32_multiarray(msg, requested, _image_size) -> KeypointFrame:
     """std_msgs/Float32MultiArray, layout.dim = (person P, keypoint K, channel 3).
 
@@ -332,10 +343,12 @@ def _from_float32_multiarray(msg, requested, _image_size) -> KeypointFrame:
     else:
         person_stride, point_stride = strides[1], strides[2]
         if point_stride < 3:
-            raise AdapterError("layout.dim[2].stride", f"{point_stride} is less than the 3 channels")
+            raise AdapterError("layout.dim[2].stride", f"{point_stride} is less than the 3 "
+                                                       f"channels; {_stride_convention(sizes)}")
         if person_stride < count * point_stride:
             raise AdapterError("layout.dim[1].stride", f"{person_stride} is less than "
-                                                       f"{count} keypoints x stride {point_stride}")
+                                                       f"{count} keypoints x stride {point_stride}; "
+                                                       f"{_stride_convention(sizes)}")
 
     data = _number_array(_attr(msg, "data"), "data")
     # Python ints: no overflow however large the declared sizes are. The data must reach the

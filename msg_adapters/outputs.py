@@ -58,7 +58,9 @@ SMPL_PARAM_COUNT = sum(count for _, count in SMPL_PARAMS)  # 85
 NS_JOINTS, NS_SKELETON, NS_MESH = "joints", "skeleton", "mesh"
 JOINT_DIAMETER_M = 0.05   # sphere size: visible at room scale, smaller than a limb
 BONE_WIDTH_M = 0.02
-MESH_ALPHA = 0.7          # see-through enough to show the joints and bones inside
+# Opaque by default: a translucent mesh makes Foxglove turn depth writes off for it, and its
+# triangles then sort wrongly against each other.
+MESH_ALPHA = 1.0
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
 
@@ -188,11 +190,21 @@ class _MarkerSpec:
         self.scale, self.colour, self.points, self.mesh = scale, colour, points, mesh
 
 
-def _marker_specs(results, faces, with_mesh: bool) -> list[_MarkerSpec]:
+def _marker_specs(results, faces, with_mesh: bool, mesh_alpha: float = MESH_ALPHA,
+                  shown: set | None = None, drop_mesh: bool = False) -> list[_MarkerSpec]:
+    """The markers of one frame. `shown`, when given, is the set of (ns, id) the previous
+    arrays left on screen: a DELETE goes out for each one this frame no longer has (a track
+    that ended, a person not fitted), the set is updated in place. A mesh is not sent on every
+    frame, so a shown mesh of a person still present stays unless `drop_mesh`."""
     people = publishable(results)
     if not people:
+        if shown is not None:
+            shown.clear()
         return [_MarkerSpec("", 0, Marker.ARROW, Marker.DELETEALL, (0.0, 0.0, 0.0),
                             (0.0, 0.0, 0.0, 0.0), points=np.zeros((0, 3)))]
+    alpha = float(mesh_alpha)
+    if not 0.0 < alpha <= 1.0:
+        raise ValueError(f"mesh_alpha must be in (0, 1], got {mesh_alpha!r}")
     if with_mesh and faces is not None:
         faces = np.asarray(faces)
         if faces.ndim != 2 or faces.shape[1] != 3 or faces.dtype.kind not in "iu":
@@ -213,9 +225,20 @@ def _marker_specs(results, faces, with_mesh: bool) -> list[_MarkerSpec]:
             if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
                 raise ValueError(f"faces index outside the {len(vertices)} vertices")
             specs.append(_MarkerSpec(NS_MESH, ident, Marker.TRIANGLE_LIST, Marker.ADD,
-                                     (1.0, 1.0, 1.0), (r, g, b, _float32(MESH_ALPHA)),
+                                     (1.0, 1.0, 1.0), (r, g, b, _float32(alpha)),
                                      mesh=(vertices, faces)))
-    return specs
+    if shown is None:
+        return specs
+    present = {spec.marker_id for spec in specs}
+    now = {(spec.ns, spec.marker_id) for spec in specs}
+    if not drop_mesh:
+        now |= {(ns, ident) for ns, ident in shown if ns == NS_MESH and ident in present}
+    deletes = [_MarkerSpec(ns, ident, Marker.ARROW, Marker.DELETE, (0.0, 0.0, 0.0),
+                           (0.0, 0.0, 0.0, 0.0), points=np.zeros((0, 3)))
+               for ns, ident in sorted(shown - now)]
+    shown.clear()
+    shown.update(now)
+    return deletes + specs
 
 
 # geometry_msgs/Point objects are the cost of a mesh marker (3 per triangle). Creating them with
@@ -259,7 +282,9 @@ def _spec_points(spec: _MarkerSpec) -> list:
 
 
 def build_markers(results, stamp_ns: int, frame_id: str, faces, lifetime_s: float,
-                  with_mesh: bool, mesh_lifetime_s: float | None = None) -> MarkerArray:
+                  with_mesh: bool, mesh_lifetime_s: float | None = None, *,
+                  mesh_alpha: float = MESH_ALPHA, shown: set | None = None,
+                  drop_mesh: bool = False) -> MarkerArray:
     """visualization_msgs/MarkerArray for RViz / Foxglove.
 
     Per published person (see `publishable`), in the input's header: `joints` SPHERE_LIST of the
@@ -268,14 +293,17 @@ def build_markers(results, stamp_ns: int, frame_id: str, faces, lifetime_s: floa
     marker id is the track's (`marker_id`), the colour the track's (`track_colour`), and every
     marker has `lifetime` lifetime_s (0 = forever) so a person who left disappears; the mesh,
     sent less often than the joints, may live longer (mesh_lifetime_s, default lifetime_s) so
-    it does not flicker between mesh frames. With nobody
-    to publish the array holds one DELETEALL marker (empty namespace: every namespace).
+    it does not flicker between mesh frames; its alpha is mesh_alpha (default opaque). With
+    nobody to publish the array holds one DELETEALL marker (empty namespace: every namespace).
+    With `shown` (the caller's set of markers on screen, see _marker_specs) the array also
+    DELETEs, explicitly and at once, every marker of a person who is no longer published, so
+    nobody lingers for the rest of a lifetime.
     """
     sec, nanosec = _stamp(stamp_ns)
     lifetimes = _lifetimes(lifetime_s, mesh_lifetime_s)
     frame_id = str(frame_id)
     markers = []
-    for spec in _marker_specs(results, faces, with_mesh):
+    for spec in _marker_specs(results, faces, with_mesh, mesh_alpha, shown, drop_mesh):
         marker = Marker()
         marker.header.stamp.sec, marker.header.stamp.nanosec = sec, nanosec
         marker.header.frame_id = frame_id
@@ -285,7 +313,7 @@ def build_markers(results, stamp_ns: int, frame_id: str, faces, lifetime_s: floa
         marker.scale.x, marker.scale.y, marker.scale.z = (float(v) for v in spec.scale)
         marker.color = ColorRGBA(r=float(spec.colour[0]), g=float(spec.colour[1]),
                                  b=float(spec.colour[2]), a=float(spec.colour[3]))
-        if spec.action != Marker.DELETEALL:
+        if spec.action == Marker.ADD:
             life_sec, life_nanosec = lifetimes[spec.ns == NS_MESH]
             marker.lifetime = Duration(sec=life_sec, nanosec=life_nanosec)
         marker.points = _spec_points(spec)
@@ -301,7 +329,9 @@ _MARKER_FIELDS = ("header", "ns", "id", "type", "action", "pose", "scale", "colo
 
 
 def build_markers_cdr(results, stamp_ns: int, frame_id: str, faces, lifetime_s: float,
-                      with_mesh: bool, mesh_lifetime_s: float | None = None) -> bytes:
+                      with_mesh: bool, mesh_lifetime_s: float | None = None, *,
+                      mesh_alpha: float = MESH_ALPHA, shown: set | None = None,
+                      drop_mesh: bool = False) -> bytes:
     """The same MarkerArray as build_markers, serialised to CDR without creating any Point
     object, for Publisher.publish(bytes) and for MCAP writers. rclpy deserialises it to a
     message equal to build_markers'; the bytes equal rclpy.serialization.serialize_message's
@@ -314,7 +344,7 @@ def build_markers_cdr(results, stamp_ns: int, frame_id: str, faces, lifetime_s: 
     sec, nanosec = _stamp(stamp_ns)
     lifetimes = _lifetimes(lifetime_s, mesh_lifetime_s)
     frame_id = str(frame_id)
-    specs = _marker_specs(results, faces, with_mesh)
+    specs = _marker_specs(results, faces, with_mesh, mesh_alpha, shown, drop_mesh)
     cdr = CdrWriter()
     cdr.uint32(len(specs))
     for spec in specs:
@@ -328,7 +358,7 @@ def build_markers_cdr(results, stamp_ns: int, frame_id: str, faces, lifetime_s: 
         cdr.float64s((0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))      # pose: origin, identity
         cdr.float64s(tuple(float(v) for v in spec.scale))
         cdr.float32s(tuple(float(v) for v in spec.colour))
-        if spec.action != Marker.DELETEALL:
+        if spec.action == Marker.ADD:
             life_sec, life_nanosec = lifetimes[spec.ns == NS_MESH]
             cdr.int32(life_sec)
             cdr.uint32(life_nanosec)

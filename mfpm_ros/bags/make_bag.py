@@ -13,6 +13,11 @@ stamp), in this order:
                                                    frame, person-major, identity orientations
     /ground_truth/smpl    std_msgs/Float32MultiArray  85 values per person, laid out as ~/smpl
 
+Before the first frame, at its log time, one /tf_static (tf2_msgs/msg/TFMessage):
+`world -> camera_link -> camera_optical_frame` with the synthetic camera's height and pitch
+(msg_adapters.frames), so a viewer with display frame `world` shows the people standing on
+its grid. Every header carries the optical frame `camera_optical_frame`.
+
 Camera info comes first so that a player (or the node) has the intrinsics before the frame.
 hri_msgs/Skeleton2D holds one person, so an hri_skeleton2d bag has one person and no
 /keypoints message in a frame where that person is not visible (as a ROS4HRI detector does).
@@ -26,7 +31,9 @@ from types import SimpleNamespace
 import numpy as np
 
 from mfpm_ros.bags.mcap_io import BagError, BagWriter
+from mfpm_ros.bags.tf_static import write_tf_static
 from msg_adapters.encoders import CAMERA_FRAME, camera_info_message, keypoint_message
+from msg_adapters.frames import camera_transforms
 
 # The input types' natural keypoint layouts (those with a fixed layout accept only it).
 NATURAL_LAYOUT = {"float32_multiarray": "body25", "pose_array": "body25", "yolo": "coco17",
@@ -76,7 +83,7 @@ def make_bag(output: str, *, sequence: str, people: int | None = None, seconds: 
         raise ValueError(f"--input-type {input_type} is not one of {', '.join(INPUT_TYPES)}")
     layout = check_layout(input_type, layout)
     if people is None:
-        people = 2 if sequence.lower() == "demo" and input_type != "hri_skeleton2d" else 1
+        people = 2 if sequence.lower() in ("demo", "leave") and input_type != "hri_skeleton2d" else 1
     if input_type == "hri_skeleton2d" and people != 1:
         raise ValueError("hri_msgs/Skeleton2D carries one person per message: use --people 1")
     seq = make_sequence(sequence, people=people, seconds=seconds, rate_hz=rate_hz, layout=layout,
@@ -90,6 +97,8 @@ def make_bag(output: str, *, sequence: str, people: int | None = None, seconds: 
         bag.add_topic(TOPIC_KEYPOINTS, keypoint_type)
         bag.add_topic(TOPIC_GT_JOINTS, "geometry_msgs/msg/PoseArray")
         bag.add_topic(TOPIC_GT_SMPL, "std_msgs/msg/Float32MultiArray")
+        write_tf_static(bag, camera_transforms(CAMERA_FRAME, start_ns, height_m=seq.camera_height_m,
+                                               pitch_rad=seq.camera_pitch_rad), start_ns)
         for frame in seq.frames:
             t = frame.stamp_ns
             bag.write(TOPIC_CAMERA_INFO, camera_info_message(seq.fit_camera, t), t)
@@ -111,9 +120,10 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mfpm_make_bag", description="Write a ROS 2 MCAP bag of a "
                                 "synthetic keypoint sequence with its 3D ground truth.")
     p.add_argument("--sequence", required=True,
-                   help="'demo' or one of the benchmark's actions (e.g. Walking, turn_right)")
+                   help="'demo', 'leave' or one of the benchmark's actions (e.g. Walking, "
+                        "turn_right)")
     p.add_argument("--people", type=int, default=None,
-                   help="people (default: 2 for demo, else 1; hri_skeleton2d: 1)")
+                   help="people (default: 2 for demo and leave, else 1; hri_skeleton2d: 1)")
     p.add_argument("--seconds", type=float, default=None, help="length (default: the sequence's)")
     p.add_argument("--rate", type=float, default=30.0, help="frames per second (default 30)")
     p.add_argument("--input-type", default="float32_multiarray",

@@ -3,6 +3,7 @@ rclpy and bag_io only (`ros2 bag` is not available as a wheel).
 
     mfpm_play IN.mcap [--rate R] [--loop] [--topics T ...] [--clock] [--wait-for-subscribers]
     mfpm_record OUT.mcap --topics T ... [--duration S] [--stop-after TOPIC=N] [--stop-when-idle S]
+                [--tf-static-from BAG]
 
 The player publishes each message's serialized bytes exactly as stored (no re-encoding) at its
 recorded log time, scaled by --rate. The recorder subscribes with raw=True, learns each topic's
@@ -24,6 +25,8 @@ from collections import Counter
 
 from mfpm_ros.bags.mcap_io import (BagError, BagWriter, message_class, normalize_type_name,
                              open_bag, qos_yaml_from_profiles)
+from mfpm_ros.bags.tf_static import add_tf_static_topic
+from msg_adapters.frames import TF_STATIC_TOPIC
 
 # Publisher/subscriber history depth: deep enough that a burst (a bag played fast, a node that
 # publishes a frame's markers, joints and smpl at once) is never overwritten before DDS has
@@ -220,6 +223,9 @@ def record_parser() -> argparse.ArgumentParser:
                    help="with --stop-after: also stop when none of those topics had a message for "
                         "S seconds since the first one arrived (a lost message must not make the "
                         "recorder wait forever)")
+    p.add_argument("--tf-static-from", metavar="BAG", default=None,
+                   help="start the recording with BAG's /tf_static (for a ROS without tf2_msgs, "
+                        "where it cannot be played or recorded over DDS)")
     return p
 
 
@@ -307,11 +313,26 @@ def record_main(argv: list[str] | None = None) -> int:
         _say("mfpm_record", f"error: {error}")
         return 2
     topics = list(args.topics) + [t for t in targets if t not in args.topics]
+    static = []
+    if args.tf_static_from:
+        try:
+            source = open_bag(args.tf_static_from)
+            source.require_topics([TF_STATIC_TOPIC])
+            static = list(source.messages([TF_STATIC_TOPIC], decode=None))
+        except BagError as error:
+            _say("mfpm_record", f"error: --tf-static-from: {error}")
+            return 2
     try:
         writer = BagWriter(args.bag)
     except (BagError, OSError) as error:
         _say("mfpm_record", f"error: cannot write {args.bag}: {error}")
         return 1
+    if static:
+        # Static transforms hold for all time; logged first, at the recording's start.
+        add_tf_static_topic(writer)
+        started_ns = time.time_ns()
+        for message in static:
+            writer.write(TF_STATIC_TOPIC, message.raw, started_ns)
 
     stop = StopFlag()
     stop.install()

@@ -2,6 +2,7 @@
 
     mfpm_replay IN.mcap -o OUT.mcap [--input-topic /keypoints] [--input-type TYPE]
                 [--camera-info-topic /camera_info] [--model PATH] [--no-mesh] [--copy-input]
+                [--camera-height M [--camera-pitch DEG]] [--with-timing]
 
 A thin shell around mfpm_ros.ros.pipeline.Pipeline, the object the node runs (same adapters,
 tracker, optimiser and message builders): every keypoint and CameraInfo message is fed to it in
@@ -10,6 +11,15 @@ node's ~/ topics under its default name) and /diagnostics, each at its input mes
 and with the header stamp the pipeline gives it (the input's header stamp; the log time for
 headerless Float32MultiArray input, which the node stamps on receipt the same way).
 
+The output carries /tf_static (tf2_msgs/msg/TFMessage) so that viewers can show the people
+upright: the input bag's own /tf_static, copied, or when it has none, `camera_link -> <the
+outputs' optical frame>` (msg_adapters.frames) plus `world -> camera_link` when
+--camera-height (and --camera-pitch) say where the camera is.
+
+By default two replays of one bag write byte-identical files: every message is serialised with
+zeroed padding, and /diagnostics leaves out the wall-clock fit latencies (--with-timing puts
+them in).
+
 The output appears only when the replay has finished (bag_io.BagWriter writes to a temporary
 file): an error or Ctrl-C leaves no partial file. Exit status 0 on success, 1 for an unusable
 input bag, model or option (one line on stderr saying what), 130 when interrupted.
@@ -17,6 +27,7 @@ input bag, model or option (one line on stderr saying what), 130 when interrupte
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -25,6 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from mfpm_ros.bags.mcap_io import BagError, BagWriter, normalize_type_name, open_bag
+from mfpm_ros.bags.tf_static import write_tf_static
+from msg_adapters.frames import TF_STATIC_TOPIC, camera_transforms
 
 NODE_NAMESPACE = "/mfpm"           # the node's ~/ topics: node name "mfpm"
 OUTPUT_TOPICS = {
@@ -93,6 +106,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-mesh", action="store_true", help="no mesh markers (joints and smpl only)")
     p.add_argument("--copy-input", action="store_true",
                    help="also copy every message of the input bag into the output")
+    p.add_argument("--camera-height", type=float, default=None, metavar="M",
+                   help="for an input bag without /tf_static: the camera's height above the "
+                        "ground, to put a world frame under it")
+    p.add_argument("--camera-pitch", type=float, default=0.0, metavar="DEG",
+                   help="with --camera-height: how far the camera looks below the horizon")
     p.add_argument("--with-timing", action="store_true",
                    help="put the measured fit latencies into /diagnostics (without it, two "
                         "replays of one bag give byte-identical files)")
@@ -102,8 +120,8 @@ def parser() -> argparse.ArgumentParser:
 def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
            input_type: str | None = None, camera_info_topic: str | None = "/camera_info",
            camera_info_required: bool = False, model: str = "", mesh: bool = True,
-           copy_input: bool = False, timing: bool = False,
-           progress: bool = False) -> ReplaySummary:
+           copy_input: bool = False, timing: bool = False, camera_height_m: float | None = None,
+           camera_pitch_deg: float = 0.0, progress: bool = False) -> ReplaySummary:
     """Replays `bag_path` into `output`. Raises BagError for the input bag, ValueError for a
     bad option, ModelFileError for a bad model; nothing is left at `output` then."""
     from msg_adapters.inputs import INPUT_TYPES, AdapterError, message_type_name
@@ -130,6 +148,15 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
         raise ValueError(f"--input-type {input_type} reads {message_type_name(input_type)}, but "
                          f"{input_topic} in {bag_path} is {type_name}")
 
+    has_tf = TF_STATIC_TOPIC in bag.topics
+    if has_tf and camera_height_m is not None:
+        raise ValueError(f"{bag_path} has its own /tf_static, which the output copies; "
+                         f"--camera-height is for bags without one")
+    if camera_height_m is not None and not (math.isfinite(camera_height_m) and camera_height_m > 0
+                                            and math.isfinite(camera_pitch_deg)):
+        raise ValueError(f"--camera-height {camera_height_m} must be positive and "
+                         f"--camera-pitch {camera_pitch_deg} finite")
+
     # Imported only now: torch and the model load take seconds, a bad bag is refused at once.
     from mfpm_ros.ros.pipeline import Pipeline, PipelineSettings
 
@@ -137,7 +164,8 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
                                          publish_mesh=mesh))
     summary = ReplaySummary(output=str(output))
     topics = sorted(bag.topics) if copy_input else [input_topic] + (
-        [camera_info_topic] if camera_info_topic else [])
+        [camera_info_topic] if camera_info_topic else []) + ([TF_STATIC_TOPIC] if has_tf else [])
+    framed: set[str] = set()      # optical frames given a camera_link above them
     bar = _progress(bag.count(input_topic), progress)
     started = time.perf_counter()
     last_diagnostics_ns = None
@@ -145,7 +173,7 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
     with BagWriter(output) as writer:
         for m in bag.messages(topics):
             log_ns = m.log_time_ns
-            if copy_input:
+            if copy_input or m.topic == TF_STATIC_TOPIC:
                 writer.write(m.topic, m.raw, m.log_time_ns, m.type_name)
             if m.topic == camera_info_topic:
                 try:
@@ -172,6 +200,11 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
             summary.fits += fitted
             summary.failures += len(out.results) - fitted
             summary.fit_ms.append(out.fit_ms)
+            if not has_tf and out.frame_id not in framed:
+                framed.add(out.frame_id)
+                write_tf_static(writer, camera_transforms(
+                    out.frame_id, m.log_time_ns, height_m=camera_height_m,
+                    pitch_rad=math.radians(camera_pitch_deg)), m.log_time_ns)
             # Joints first, as the node publishes them (ties in log time keep file order).
             for kind, msg in (("joints", out.joints), ("smpl", out.smpl), ("markers", out.markers)):
                 _write(writer, kind, msg, m.log_time_ns)
@@ -216,7 +249,8 @@ def main(argv: list[str] | None = None) -> int:
                          camera_info_topic=args.camera_info_topic or "/camera_info",
                          camera_info_required=args.camera_info_topic is not None, model=args.model,
                          mesh=not args.no_mesh, copy_input=args.copy_input,
-                         timing=args.with_timing, progress=True)
+                         timing=args.with_timing, camera_height_m=args.camera_height,
+                         camera_pitch_deg=args.camera_pitch, progress=True)
     except (BagError, ValueError) as error:     # ModelFileError is a ValueError
         print(f"mfpm_replay: error: {error}", file=sys.stderr)
         return 1

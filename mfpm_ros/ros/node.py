@@ -122,9 +122,32 @@ class MfpmNode(Node):
         self.create_subscription(CameraInfo, "camera_info", self._on_camera_info,
                                  qos_profile_sensor_data)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._on_diagnostics_timer)
+        if self.get_parameter("publish_camera_tf").value:
+            self._publish_camera_tf(settings.camera_frame)
 
         self._worker = threading.Thread(target=self._work, name="mfpm_worker", daemon=True)
         self._worker.start()
+
+    def _publish_camera_tf(self, optical_frame: str) -> None:
+        """The bags' static transforms, for the headerless input's frame: latched, so a viewer
+        started later still gets them (tf2_ros's static broadcaster QoS)."""
+        import math
+
+        from rclpy.qos import DurabilityPolicy
+        from tf2_msgs.msg import TFMessage   # importable: checked when the parameter was set
+
+        from msg_adapters.frames import TF_STATIC_TOPIC, camera_transforms, tf_message_cdr
+
+        height = self.get_parameter("camera_height_m").value
+        transforms = camera_transforms(
+            optical_frame, self.get_clock().now().nanoseconds, height_m=height if height > 0 else None,
+            pitch_rad=math.radians(self.get_parameter("camera_pitch_deg").value))
+        qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                         reliability=ReliabilityPolicy.RELIABLE)
+        self._tf_static_pub = self.create_publisher(TFMessage, TF_STATIC_TOPIC, qos)
+        self._tf_static_pub.publish(tf_message_cdr(transforms))
+        self.get_logger().info("published /tf_static: " + ", ".join(
+            f"{t.header.frame_id} -> {t.child_frame_id}" for t in transforms))
 
     # -- parameters (executor thread) ----------------------------------------------------------
 

@@ -76,7 +76,8 @@ def parameter_specs() -> tuple[ParameterSpec, ...]:
                       "image height in pixels until a CameraInfo arrives",
                       extra=_int_range(1, 100_000)),
         ParameterSpec("camera_frame", defaults.camera_frame,
-                      "frame id of the outputs for inputs without a header (float32_multiarray)"),
+                      "optical frame id of the outputs for inputs without a header "
+                      "(float32_multiarray) until a CameraInfo gives one"),
         ParameterSpec("use_head_term", defaults.use_head_term,
                       "MFPM head term (nose, eyes, ears)"),
         ParameterSpec("use_orientation_term", defaults.use_orientation_term,
@@ -86,6 +87,10 @@ def parameter_specs() -> tuple[ParameterSpec, ...]:
         ParameterSpec("mesh_rate_hz", defaults.mesh_rate_hz,
                       "highest mesh rate (input stamp time); 0 = no mesh",
                       extra=_float_range(0.0, 1000.0)),
+        ParameterSpec("mesh_alpha", defaults.mesh_alpha,
+                      "opacity of the mesh marker; 1 = opaque (translucent meshes make viewers "
+                      "turn depth writes off, so their triangles can sort wrongly)",
+                      extra=_float_range(0.01, 1.0)),
         ParameterSpec("marker_lifetime_s", defaults.marker_lifetime_s,
                       "marker lifetime so stale bodies disappear; 0 = forever",
                       extra=_float_range(0.0, 3600.0)),
@@ -102,7 +107,30 @@ def parameter_specs() -> tuple[ParameterSpec, ...]:
         ParameterSpec("device", defaults.device,
                       "torch device of the optimiser",
                       constraints="one of " + ", ".join(DEVICE_CHOICES)),
+        # Static TF for viewing without a URDF (on a robot the URDF owns TF): fixed at start.
+        ParameterSpec("publish_camera_tf", False,
+                      "broadcast camera_link -> camera_frame on /tf_static (and world -> "
+                      "camera_link when camera_height_m > 0); needs tf2_msgs", read_only=True),
+        ParameterSpec("camera_height_m", 0.0,
+                      "camera height above the ground for the world frame of publish_camera_tf; "
+                      "0 = unknown (no world frame)", read_only=True,
+                      extra=_float_range(0.0, 1000.0)),
+        ParameterSpec("camera_pitch_deg", 0.0,
+                      "camera pitch below the horizon for publish_camera_tf (REP-103: positive "
+                      "looks down)", read_only=True, extra=_float_range(-90.0, 90.0)),
     )
+
+
+def tf2_msgs_problem() -> str:
+    """Why /tf_static cannot be published from this Python ('' when it can): a publisher needs
+    the generated tf2_msgs class, which the ROS 2 wheels on PyPI do not have."""
+    try:
+        from tf2_msgs.msg import TFMessage  # noqa: F401
+    except ImportError as error:
+        return (f"publish_camera_tf needs the tf2_msgs message package (a ROS 2 install with "
+                f"ros-jazzy-tf2-msgs, sourced), which is not importable here ({error}); the bags "
+                f"written by mfpm_make_bag and mfpm_replay carry /tf_static without it")
+    return ""
 
 
 def spec_for(name: str) -> ParameterSpec | None:
@@ -152,6 +180,8 @@ def check_value(name: str, value: Any) -> str:
             return f"{name} '{value}' is not an existing file"
         if not os.access(path, os.R_OK):
             return f"{name} '{value}' is not readable"
+    elif name == "publish_camera_tf" and value:
+        return tf2_msgs_problem()
     elif isinstance(value, float) and not math.isfinite(value):
         return f"{name} must be finite (got {value})"
     return ""

@@ -19,6 +19,7 @@ import numpy as np
 
 from msg_adapters import outputs
 from msg_adapters.camera import intrinsics_from_camera_info
+from msg_adapters.frames import OPTICAL_FRAME
 from msg_adapters.inputs import INPUT_TYPES, AdapterError, to_frame
 from mfpm_ros.model.body_model import load_body_model
 from mfpm_ros.fitting import Camera, FitConfig, Fitter, Tracker
@@ -38,11 +39,14 @@ class PipelineSettings:
     focal_length_px: float = 1000.0        # used until a CameraInfo arrives
     image_width: int = 1280
     image_height: int = 720
-    camera_frame: str = "camera"           # frame id for inputs without a header
+    # Frame id of the outputs for inputs without a header, until a CameraInfo names one
+    # (REP-103 optical frame; msg_adapters.frames puts camera_link and world above it).
+    camera_frame: str = OPTICAL_FRAME
     use_head_term: bool = True
     use_orientation_term: bool = True
     publish_mesh: bool = True
     mesh_rate_hz: float = 10.0
+    mesh_alpha: float = outputs.MESH_ALPHA   # 1.0: opaque, so viewers keep depth writes on
     marker_lifetime_s: float = 0.5
     max_people: int = 10
     device: str = "cpu"
@@ -60,6 +64,8 @@ class PipelineSettings:
         for name, value in positive.items():
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be positive (got {value})")
+        if not (np.isfinite(self.mesh_alpha) and 0.0 < self.mesh_alpha <= 1.0):
+            raise ValueError(f"mesh_alpha must be in (0, 1] (got {self.mesh_alpha})")
         for name in ("mesh_rate_hz", "marker_lifetime_s"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
@@ -132,6 +138,8 @@ class Pipeline:
         self.settings = dataclasses.replace(settings)
         self.stats = PipelineStats()
         self._camera_info = None        # Intrinsics from the latest CameraInfo, if any
+        self._camera_info_frame = ""    # and its header's frame id
+        self._shown_markers: set = set()  # (ns, id) on screen after the last MarkerArray
         self._last_mesh_stamp_ns: int | None = None
         self._next_mesh_ns = 0.0
         self._rejected_at_last_report = 0
@@ -167,6 +175,8 @@ class Pipeline:
     def set_camera_info(self, msg) -> None:
         """Takes intrinsics and image size from a sensor_msgs/CameraInfo (AdapterError if bad)."""
         self._camera_info = intrinsics_from_camera_info(msg)
+        header = getattr(msg, "header", None)
+        self._camera_info_frame = str(getattr(header, "frame_id", "") or "")
 
     def camera(self) -> Camera:
         if self._camera_info is not None:
@@ -216,7 +226,8 @@ class Pipeline:
             self.reject(str(error))
             raise
         stamp_ns = frame.stamp_ns if frame.stamp_ns is not None else receipt_stamp_ns
-        frame_id = frame.frame_id or s.camera_frame
+        # The input's own frame, else the camera's (its CameraInfo), else the parameter.
+        frame_id = frame.frame_id or self._camera_info_frame or s.camera_frame
         keypoints, track_ids = self._limit_people(frame.keypoints, frame.track_ids)
 
         with_mesh = self._mesh_due(stamp_ns)
@@ -240,10 +251,14 @@ class Pipeline:
         mesh_lifetime_s = s.marker_lifetime_s
         if s.marker_lifetime_s > 0 and s.mesh_rate_hz > 0:
             mesh_lifetime_s = max(s.marker_lifetime_s, 2.0 / s.mesh_rate_hz)
+        # A person no longer published gets explicit DELETEs in this very array (no ghost for
+        # the rest of a lifetime); a mesh switched off is deleted the same way.
         markers = outputs.build_markers_cdr(results, stamp_ns, frame_id,
                                             faces=self.faces if with_mesh else None,
                                             lifetime_s=s.marker_lifetime_s, with_mesh=with_mesh,
-                                            mesh_lifetime_s=mesh_lifetime_s)
+                                            mesh_lifetime_s=mesh_lifetime_s,
+                                            mesh_alpha=s.mesh_alpha, shown=self._shown_markers,
+                                            drop_mesh=not (s.publish_mesh and s.mesh_rate_hz > 0))
         return FrameOutput(stamp_ns=stamp_ns, frame_id=frame_id, results=results,
                            markers=markers,
                            joints=outputs.build_joints(results, stamp_ns, frame_id),

@@ -43,8 +43,11 @@ def run_live(bag: Path, out_dir: Path) -> tuple[Path, dict, float]:
         # The recorder stops once every frame's joints, smpl and markers are in, or 10 s after
         # the last one if DDS lost some (the summary then shows fewer frames out than in).
         stop_after = [f"--stop-after={topic}={frames}" for topic in NODE_OUTPUTS[:3]]
+        # The bag's /tf_static goes into the recording by file: without tf2_msgs (the PyPI
+        # wheels) it can be neither played nor recorded over DDS.
         recorder = run.start("record", record_command(recorded, "--topics", *NODE_OUTPUTS,
-                                                      *stop_after, "--stop-when-idle", "10"))
+                                                      *stop_after, "--stop-when-idle", "10",
+                                                      "--tf-static-from", str(bag)))
         for topic in NODE_OUTPUTS:
             recorder.wait_for(f"recording {topic}", START_TIMEOUT_S)
         ready_s = time.monotonic() - started

@@ -16,7 +16,9 @@ setting="same-model", view_deg=None, start_ns=0, config=None, model=None) -> Syn
   spaces also accepted, e.g. ``"turn_right"``) or ``"demo"`` (person 1 walks and turns around a
   loop for the whole sequence; person 2 starts walking in from outside the right image border at
   4 s (in view, truncated, from about 4.8 s), stops beside the loop and stands chatting; further
-  people enter 2 s apart). For an action, ``people`` > 1 puts several
+  people enter 2 s apart), or ``"leave"`` (the demo's scene, 4 s by default, with person 2
+  standing beside the loop from the start and walking out of the right image border from 1 s:
+  out of view from about 3.5 s). For an action, ``people`` > 1 puts several
   people side by side, each with its own shape, phase, heading and head motion.
 * ``seconds``: default ``DEFAULT_SECONDS[name]`` (10 s for ``demo``); ``rate_hz`` frames/s.
 * ``layout``: ``"body25" | "coco17" | "coco18"`` (the keypoint order is
@@ -39,7 +41,9 @@ intrinsics, ``PinholeCamera(fx, fy, cx, cy, width, height)`` with ``.K`` (3,3) a
 give the fitter / publish as ``CameraInfo``; equal to ``camera`` in same-model), ``people``
 (list of ``PersonInfo(track_id, betas (10,), enter_s, action)``), ``frames`` (list of
 ``SynthFrame``), ``faces`` (F,3) and ``vertices(i) -> list[(V,3)]`` (the true meshes of frame i,
-camera frame, same order as that frame's people; computed on demand).
+camera frame, same order as that frame's people; computed on demand), ``camera_rotation`` (3,3)
+and ``camera_centre`` (3,): the world (y up, ground at y = 0) -> camera rotation and the camera's
+position, with ``camera_height_m`` and ``camera_pitch_rad`` (below the horizon) derived from them.
 
 ``SynthFrame`` per frame (P = the people visible in that frame, in track order):
 

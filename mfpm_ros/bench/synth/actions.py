@@ -8,7 +8,7 @@ import numpy as np
 
 ACTIONS: tuple[str, ...] = ("Forward", "Rolling", "Chatting", "Sitting", "Walking", "Working",
                             "Boxing", "Batting", "Crouch", "Turn right", "Running")
-SEQUENCES: tuple[str, ...] = ACTIONS + ("demo",)
+SEQUENCES: tuple[str, ...] = ACTIONS + ("demo", "leave")
 SETTINGS: tuple[str, ...] = ("same-model", "mismatch")
 
 
@@ -173,7 +173,7 @@ ACTION_SPECS: dict[str, Action] = {a.name: a for a in (
 )}
 
 DEFAULT_SECONDS: dict[str, float] = {**{a: s.default_seconds for a, s in ACTION_SPECS.items()},
-                                     "demo": 10.0}
+                                     "demo": 10.0, "leave": 4.0}
 
 
 def canonical_name(name: str) -> str:

@@ -53,6 +53,19 @@ class SynthSequence:
     frames: list[SynthFrame]
     faces: np.ndarray              # (F,3)
     _mesh: dict = field(default_factory=dict, repr=False)   # track_id -> (forward, params (T,...))
+    # World (y up, ground y = 0) -> camera rotation (3,3) and the camera centre (3,) in it.
+    camera_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    camera_centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @property
+    def camera_height_m(self) -> float:
+        """The camera's height above the ground."""
+        return float(self.camera_centre[1])
+
+    @property
+    def camera_pitch_rad(self) -> float:
+        """How far the optical axis points below the horizon (the camera has no roll)."""
+        return float(np.arcsin(np.clip(-self.camera_rotation[2, 1], -1.0, 1.0)))
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -111,15 +124,27 @@ def _smoothstep(x):
 
 def _person_motion(seq_name: str, action_name: str, person: int, t: np.ndarray, seed: int,
                    cfg: SynthConfig, enter_s: float, entry: np.ndarray | None,
-                   final_heading: float):
+                   final_heading: float, leave_s: float = 0.0, exit: np.ndarray | None = None):
     """Per-frame world motion of one person.
 
     Returns (euler (T,24,3) deg, heading (T,) deg, ground xz (T,2) m relative to its slot).
     ``entry`` (2,) xz start offset from the slot for a person who walks in (demo), else None;
-    such a person ends up facing ``final_heading`` deg.
+    such a person ends up facing ``final_heading`` deg. ``exit`` (2,): the person stands facing
+    ``final_heading`` until ``leave_s``, then turns and walks off to that offset (leave).
     """
     rng = _rng(seed, seq_name, person, "motion")
     action = ACTION_SPECS[action_name]
+    if exit is not None:
+        walk, _ = action_pose(ACTION_SPECS["Walking"], t, _rng(seed, seq_name, person, "walk"), cfg)
+        stay, _ = action_pose(action, t, rng, cfg)
+        w = _smoothstep((t - leave_s) / 1.0)
+        euler = (1 - w)[:, None, None] * stay + w[:, None, None] * walk
+        # From standing to full speed (ease-in): the mirror image of walking in.
+        u = np.clip((t - leave_s) / 3.5, 0.0, 1.0)
+        pos = (u ** 2)[:, None] * exit[None]
+        walk_heading = np.degrees(np.arctan2(exit[0], exit[1]))
+        turn = (walk_heading - final_heading + 180.0) % 360.0 - 180.0
+        return euler, final_heading + w * turn, pos
     if entry is None:
         euler, _ = action_pose(action, t, rng, cfg)
         heading, pos = _path(action, t, rng)
@@ -163,7 +188,8 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     seconds = DEFAULT_SECONDS[name] if seconds is None else float(seconds)
     n_frames = max(1, int(round(seconds * rate_hz)))
     t = np.arange(n_frames) / rate_hz
-    demo = name == "demo"
+    leave = name == "leave"
+    demo = name == "demo" or leave     # leave: the demo's scene, person 2 walking out instead
     mismatch = setting == "mismatch"
     srng = _rng(seed, name, "scene")
     drawn_view = float(srng.uniform(0, 360))
@@ -197,12 +223,19 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     R_cw, c_w = _camera_pose(srng, scene, view_deg, np.zeros(2), extent)
     across = R_cw[0][[0, 2]] / np.linalg.norm(R_cw[0][[0, 2]])       # image right, on the ground
     toward = -R_cw[2][[0, 2]] / np.linalg.norm(R_cw[2][[0, 2]])      # towards the camera
-    slots, enters, entries, actions = [], [], [], []
+    slots, enters, entries, actions, exits = [], [], [], [], []
     for p in range(people):
+        exits.append(None)
         if demo:
             actions.append("Walking" if p == 0 else "Chatting")
             if p == 0:
                 slots.append(np.zeros(2)); enters.append(0.0); entries.append(None)
+            elif leave:
+                # People beside the loop from the start; each walks out of the right image
+                # border, the first at 1 s, the others 2 s apart.
+                slots.append((2.3 + 0.9 * (p - 1)) * across + 0.5 * toward)
+                enters.append(0.0); entries.append(None)
+                exits[p] = (1.0 + 2.0 * (p - 1), across * 3.0 + srng.normal(0, 0.2, 2))
             else:
                 # Entrants stand to the right of the walking loop, walk in from outside the
                 # right image border (truncated keypoints on the way in).
@@ -223,9 +256,10 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     for p in range(people):
         prng = _rng(seed, name, p, "shape")
         betas = np.clip(prng.normal(0.0, cfg.shape_sd, 10), -cfg.shape_clip, cfg.shape_clip)
+        leave_s, exit_xz = exits[p] if exits[p] is not None else (0.0, None)
         euler, heading, pos = _person_motion(
             name, actions[p], p, t, seed, cfg, enters[p], entries[p],
-            face_camera + _rng(seed, name, p, "face").uniform(-30, 30))
+            face_camera + _rng(seed, name, p, "face").uniform(-30, 30), leave_s, exit_xz)
         R_root = _rot(1, heading) @ euler_to_matrix(euler[:, 0])        # heading, then lean
         body_pose = matrix_to_axis_angle(euler_to_matrix(euler[:, 1:])).reshape(n_frames, 69)
         mrng = _rng(seed, name, p, "mismatch")
@@ -301,4 +335,5 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     mesh = {pi.track_id: (d["kf"], d["smpl"]) for pi, d in zip(people_info, per_person)}
     return SynthSequence(name=name, setting=setting, layout=layout, rate_hz=float(rate_hz),
                          seed=int(seed), camera=cam, fit_camera=fit_cam, people=people_info,
-                         frames=frames, faces=np.asarray(model.faces, dtype=np.int64), _mesh=mesh)
+                         frames=frames, faces=np.asarray(model.faces, dtype=np.int64), _mesh=mesh,
+                         camera_rotation=R_cw, camera_centre=c_w)
