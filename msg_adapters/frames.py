@@ -88,6 +88,13 @@ def camera_transforms(optical_frame: str, stamp_ns: int, *, height_m: float | No
     return transforms
 
 
+def world_from_optical(height_m: float, pitch_rad: float) -> np.ndarray:
+    """(4, 4) optical frame -> world of a camera at that height and pitch: the chain that
+    `camera_transforms` publishes."""
+    transforms = camera_transforms(OPTICAL_FRAME, 0, height_m=height_m, pitch_rad=pitch_rad)
+    return chain(transforms, WORLD_FRAME, OPTICAL_FRAME)
+
+
 def tf_message_cdr(transforms) -> bytes:
     """tf2_msgs/msg/TFMessage (`geometry_msgs/TransformStamped[] transforms`) as CDR bytes,
     padding zeroed: a count, then each TransformStamped as msg_adapters.cdr writes it."""

@@ -355,6 +355,32 @@ def test_float32_multiarray_errors_name_the_field(change, field):
     assert str(error.value).startswith(field + ": ")
 
 
+@pytest.mark.parametrize("people,count", [(2, 25), (3, 17), (1, 18)])
+def test_numpy_element_strides_get_the_expected_strides_in_the_error(people, count):
+    """A publisher that copied numpy's element strides (K*3, 3, 1) is told the std_msgs
+    convention, dim[i].stride = product of the sizes of dims i..n-1, with its own values."""
+    from std_msgs.msg import Float32MultiArray, MultiArrayDimension
+
+    message = Float32MultiArray(data=[0.5] * (people * count * 3))
+    message.layout.dim = [MultiArrayDimension(label="person", size=people, stride=count * 3),
+                          MultiArrayDimension(label="keypoint", size=count, stride=3),
+                          MultiArrayDimension(label="channel", size=3, stride=1)]
+    with pytest.raises(AdapterError) as error:
+        to_frame("float32_multiarray", message)
+    text = str(error.value)
+    assert text.startswith("layout.dim[2].stride: 1 is less than the 3 channels")
+    assert "product of the sizes of dims i..n-1" in text
+    assert (f"dim[0].stride = {people * count * 3}, dim[1].stride = {count * 3}, "
+            f"dim[2].stride = 3") in text
+    # A person stride too small for the keypoints says the same.
+    message.layout.dim[1].stride, message.layout.dim[2].stride = 3, 3
+    with pytest.raises(AdapterError, match=rf"dim\[1\].stride = {count * 3}"):
+        to_frame("float32_multiarray", message)
+    # The values it names are accepted.
+    message.layout.dim[0].stride, message.layout.dim[1].stride = people * count * 3, count * 3
+    assert to_frame("float32_multiarray", message).keypoints.shape == (people, count, 3)
+
+
 def test_layout_argument_must_match_the_count():
     message = as_namespace(float32_multiarray_dict(random_keypoints(np.random.default_rng(4), 1, 25)))
     assert to_frame("float32_multiarray", message, layout="body25").layout == "body25"

@@ -359,8 +359,13 @@ def test_bad_parameter_values_at_start_are_refused_with_a_reason(ros_domain, tmp
         "unknown type": ({"input_type": "csv"}, 2, "input_type 'csv' is not one of"),
         "corrupt model": ({"model_path": str(corrupt)}, 1, str(corrupt)),
     }
+    cases["mesh alpha"] = ({"mesh_alpha": 0.0}, 2, "out of range")
     if not torch.cuda.is_available():
         cases["cuda"] = ({"device": "cuda"}, 2, "not available")
+    from mfpm_ros.ros.parameters import tf2_msgs_problem
+
+    if tf2_msgs_problem():       # the PyPI wheels: no tf2_msgs, the static TF cannot be sent
+        cases["camera tf"] = ({"publish_camera_tf": True}, 2, "needs the tf2_msgs message package")
     results = _start_and_wait_exit(ros_domain, {
         key: node_command(f"/refused{i}", parameters) for i, (key, (parameters, _, _)) in enumerate(cases.items())})
     for key, (_, code, reason) in cases.items():

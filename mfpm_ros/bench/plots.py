@@ -65,11 +65,12 @@ def write_plots(result: dict, runs: dict, clips: dict, plot_dir: Path, fit_model
 
 
 def _fit_sheet(runs: dict, clips: dict, path: Path, fit_model, n: int = 6) -> bool:
-    """2D keypoints over the projected fitted mesh, and a 3D side view, for a few mfpm fits."""
-    import matplotlib.pyplot as plt
+    """A few typical mfpm fits, one 3D panel each (mfpm_ros.bench.figure, the demo's picture):
+    the fitted mesh standing in the synthetic camera's world, the truth, the detections."""
     import torch
+    from mfpm_ros.bench.figure import Moment, PersonView, draw_moments
     from mfpm_ros.model.forward import KeypointForward
-    from mfpm_ros.model.keypoints import BODY25_BONES
+    from msg_adapters.frames import world_from_optical
     picks = []
     used_actions: set[str] = set()
     for s in runs:
@@ -90,53 +91,23 @@ def _fit_sheet(runs: dict, clips: dict, path: Path, fit_model, n: int = 6) -> bo
     if not picks:
         return False
     kf = KeypointForward(fit_model)
-    fig, axes = plt.subplots(2, len(picks), figsize=(3.4 * len(picks), 6.4), squeeze=False)
-    for k, (s, r) in enumerate(picks):
+    faces = np.asarray(fit_model.faces)
+    moments = []
+    for s, r in picks:
         clip = clips[s][r.action][r.clip]
         seq = clip.seq
-        fr = seq.frames[r.frame]
         x = torch.as_tensor(r.params[None], dtype=fit_model.dtype)
         with torch.no_grad():
             v = kf.vertices(x[:, :10], x[:, 10:13], x[:, 13:82], x[:, 82:85])[0].double().numpy()
         cam = seq.fit_camera
-        uv = cam.project(v)
-        ax = axes[0, k]
-        faces = fit_model.faces
-        ax.triplot(uv[:, 0], uv[:, 1], faces[::2], color="0.55", lw=0.1, alpha=0.6)
-        kp = fr.keypoints[0]
-        ok = kp[:, 2] > 0
-        for i, j in BODY25_BONES:
-            if ok[i] and ok[j]:
-                ax.plot(kp[[i, j], 0], kp[[i, j], 1], "-", color="tab:blue", lw=0.8, zorder=2)
-        ax.scatter(kp[ok, 0], kp[ok, 1], s=9, c=kp[ok, 2], cmap="autumn_r", vmin=0, vmax=1, zorder=3)
-        # Crop to the person (detections and mesh) so the fit is readable.
-        pts = np.concatenate([uv, kp[ok, :2]])
-        lo, hi = np.nanmin(pts, 0), np.nanmax(pts, 0)
-        pad = 0.08 * (hi - lo).max()
-        ax.set_xlim(lo[0] - pad, hi[0] + pad); ax.set_ylim(hi[1] + pad, lo[1] - pad)
-        ax.set_aspect("equal")
-        ax.set_title(f"{s}: {r.action}, view {clip.view_deg:.0f} deg\n"
-                     "detections (colour = confidence) over the fitted mesh", fontsize=7)
-        ax.set_xticks([]); ax.set_yticks([])
-        # 3D side view (camera depth to the right, image up = up): fitted mesh and joints vs
-        # the true joints, each centred on its own pelvis (a monocular fit's depth is not
-        # what is judged here; a front/back flip shows as mirrored limbs).
-        ax = axes[1, k]
-        pv = v - r.pred[8]
-        gj = r.gt - r.gt[8]
-        pj = r.pred - r.pred[8]
-        ax.scatter(pv[::5, 2], -pv[::5, 1], s=0.3, c="0.7")
-        for i, j in BODY25_BONES:
-            ax.plot(gj[[i, j], 2], -gj[[i, j], 1], "-", color="tab:green", lw=1.2)
-            ax.plot(pj[[i, j], 2], -pj[[i, j], 1], "--", color="tab:red", lw=1.0)
-        ax.plot([], [], "-", color="tab:green", label="truth")
-        ax.plot([], [], "--", color="tab:red", label="fit")
-        ax.set_aspect("equal"); ax.set_xlabel("depth (m)", fontsize=7)
-        ax.set_title(f"side view; PA-MPJPE {M.pa_mpjpe(r.pred, r.gt):.0f} mm, "
-                     f"facing err {M.facing_error_deg(r.pred, r.gt):.0f} deg", fontsize=7)
-        ax.tick_params(labelsize=6)
-        if k == 0:
-            ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110); plt.close(fig)
+        moments.append(Moment(
+            title=(f"{s}: {r.action}, view {clip.view_deg:.0f} deg\nPA-MPJPE "
+                   f"{M.pa_mpjpe(r.pred, r.gt):.0f} mm, facing error "
+                   f"{M.facing_error_deg(r.pred, r.gt):.0f} deg"),
+            world_from_camera=world_from_optical(seq.camera_height_m, seq.camera_pitch_rad),
+            people=[PersonView(joints=r.pred, colour=(0.55, 0.7, 0.95), triangles=v[faces],
+                               truth=r.gt)],
+            keypoints=[seq.frames[r.frame].keypoints[0]],
+            intrinsics=(cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height)))
+    draw_moments(moments, path, title="mfpm: typical fits (error nearest the median)")
     return True

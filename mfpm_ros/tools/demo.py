@@ -3,8 +3,10 @@
 Starts mfpm_node (the shipped open body model) on a private ROS domain, plays bags/demo.mcap into
 it with mfpm_play, records the node's outputs to out/demo.mcap with mfpm_record, stops
 everything, then prints a summary (frames in and out, output rate, latency, PA-MPJPE against the
-bag's ground truth) and draws out/demo.png: a sheet of frames with the 2D keypoints over the
-projected fitted mesh, and a 3D view of the fitted and true joints.
+bag's ground truth) and draws out/demo.png: one 3D panel per moment, the shaded fitted mesh
+on the ground of `world` (from the recording's /tf_static), the true skeleton, and what the
+detector saw. It ends by saying how to open the recording in Foxglove with
+docs/foxglove_layout.json (display frame `world`).
 
     python -m mfpm_ros.tools.demo [--bag bags/demo.mcap] [--out out]
 """
@@ -17,13 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from mfpm_ros.bench import metrics
 from mfpm_ros.bags.evaluate import evaluate, match_people, pair_indices, read_joint_frames
 from mfpm_ros.bags.mcap_io import BagError, open_bag
 from mfpm_ros.ros.processes import (NODE_OUTPUTS, LiveRun, LiveRunError, find_bag, node_command,
                                play_command, published_counts, record_command)
 
 START_TIMEOUT_S = 180.0
+FOXGLOVE_LAYOUT = Path(__file__).resolve().parents[2] / "docs" / "foxglove_layout.json"
 SHEET_FRAMES = 4
 
 
@@ -122,99 +124,65 @@ def _mesh_frames(recorded: Path) -> dict[int, bytes]:
             if b"mesh" in m.raw}
 
 
-def _meshes(raw: bytes) -> list[np.ndarray]:
-    """The TRIANGLE_LIST points (3F,3) of each person's mesh marker in one MarkerArray."""
+def _meshes(raw: bytes) -> tuple[list[int], dict[int, np.ndarray], str]:
+    """From one MarkerArray: the people's marker ids in /mfpm/joints' person order (both come
+    from one fit), the TRIANGLE_LIST triangles (F,3,3) of each one's mesh, the frame id."""
     from rclpy.serialization import deserialize_message
     from visualization_msgs.msg import Marker, MarkerArray
 
     msg = deserialize_message(raw, MarkerArray)
-    return [np.array([[p.x, p.y, p.z] for p in marker.points]) for marker in msg.markers
-            if marker.ns == "mesh" and marker.type == Marker.TRIANGLE_LIST]
+    meshes = {marker.id: np.array([[p.x, p.y, p.z] for p in marker.points]).reshape(-1, 3, 3)
+              for marker in msg.markers
+              if marker.ns == "mesh" and marker.type == Marker.TRIANGLE_LIST
+              and marker.action == Marker.ADD}
+    people = [marker.id for marker in msg.markers
+              if marker.ns == "joints" and marker.action == Marker.ADD]
+    frame = next((marker.header.frame_id for marker in msg.markers), "")
+    return people, meshes, frame
 
 
 def draw_sheet(bag: Path, recorded: Path, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.collections import PolyCollection
-
-    from msg_adapters.outputs import BODY25_BONES
+    """SHEET_FRAMES moments of the run (each one with a mesh), drawn in the recorded bag's
+    world frame (its /tf_static) by the benchmark's figure function."""
+    from mfpm_ros.bags.tf_static import static_transforms
+    from mfpm_ros.bench.figure import Moment, PersonView, draw_moments
+    from msg_adapters.frames import chain
+    from msg_adapters.outputs import track_colour
 
     camera = next(open_bag(bag).messages(["/camera_info"])).msg
-    fx, fy, cx, cy = camera.k[0], camera.k[4], camera.k[2], camera.k[5]
+    intrinsics = (camera.k[0], camera.k[4], camera.k[2], camera.k[5], camera.width, camera.height)
     keypoints = _keypoint_frames(bag)
     outputs = read_joint_frames(recorded, "/mfpm/joints")
     truth = read_joint_frames(bag, "/ground_truth/joints")
+    transforms = static_transforms(open_bag(recorded))
     mesh_frames = _mesh_frames(recorded)
     source_index = dict(pair_indices(outputs, truth, pairing(outputs, truth)))
     # Frames spread evenly over the run, each one that carries a mesh.
-    candidates = sorted(mesh_frames)
-    if not candidates:
-        candidates = list(range(len(outputs)))
+    candidates = sorted(mesh_frames) or list(range(len(outputs)))
     picks = [candidates[int(round(i))] for i in np.linspace(0, len(candidates) - 1, SHEET_FRAMES)]
-    colours = plt.get_cmap("tab10")
-    fig = plt.figure(figsize=(4.2 * len(picks), 6.8), dpi=100)
-    for column, index in enumerate(picks):
-        ax = fig.add_subplot(2, len(picks), column + 1)
-        ax.set_xlim(0, camera.width)
-        ax.set_ylim(camera.height, 0)
-        ax.set_aspect("equal")
-        ax.set_xticks([])
-        ax.set_yticks([])
-        for person, triangles in enumerate(_meshes(mesh_frames[index]) if index in mesh_frames else []):
-            z = np.maximum(triangles[:, 2], 1e-3)
-            uv = np.stack([fx * triangles[:, 0] / z + cx, fy * triangles[:, 1] / z + cy], 1)
-            ax.add_collection(PolyCollection(uv.reshape(-1, 3, 2), facecolor=colours(person),
-                                             edgecolor="none", alpha=0.25))
+    moments = []
+    for index in picks:
+        ids, meshes, frame_id = _meshes(mesh_frames[index]) if index in mesh_frames else ([], {}, "")
+        world = chain(transforms, "world", frame_id or "camera_optical_frame")
+        if world is None:
+            raise BagError(recorded, f"its /tf_static does not connect world to {frame_id!r}")
         source = source_index.get(index)
-        if source is not None:
-            for person, points in enumerate(keypoints[source]):
-                seen = points[:, 2] > 0
-                for a, b in BODY25_BONES:
-                    if seen[a] and seen[b]:
-                        ax.plot(points[[a, b], 0], points[[a, b], 1], "-", color="k", lw=1)
-                ax.scatter(points[seen, 0], points[seen, 1], s=6, color="k", zorder=3)
-        # Time in the bag (the recorded receive times include the node's queue).
-        t = (truth[source].stamp_ns - truth[0].stamp_ns) * 1e-9 if source is not None else 0.0
-        ax.set_title(f"frame {index} (t = {t:.1f} s): keypoints over fitted mesh", fontsize=8)
-
-        ax3 = fig.add_subplot(2, len(picks), len(picks) + column + 1, projection="3d")
         fitted = outputs[index].joints
         true = truth[source].joints if source is not None else np.zeros((0, 25, 3))
         matched = dict(match_people(fitted, true))
-        drawn = []
+        people = []
         for person, body in enumerate(fitted):
-            bodies = [(body, "-")]
-            if person in matched:
-                # The truth moved onto the fit's pelvis: a monocular fit's depth error would
-                # otherwise pull the two apart and hide the pose difference.
-                other = true[matched[person]]
-                bodies.append((other - other[metrics.MID_HIP] + body[metrics.MID_HIP], ":"))
-            for joints, style in bodies:
-                drawn.append(joints)
-                # Camera optical frame (x right, y down, z forward), drawn with up = -y.
-                for a, b in BODY25_BONES:
-                    ax3.plot(joints[[a, b], 0], joints[[a, b], 2], -joints[[a, b], 1], style,
-                             color=colours(person), lw=1.2)
-        if drawn:
-            points = np.concatenate(drawn)[:, [0, 2, 1]] * [1, 1, -1]
-            centre = (points.max(axis=0) + points.min(axis=0)) / 2
-            radius = (points.max(axis=0) - points.min(axis=0)).max() / 2 + 0.05
-            ax3.set_xlim(centre[0] - radius, centre[0] + radius)
-            ax3.set_ylim(centre[1] - radius, centre[1] + radius)
-            ax3.set_zlim(centre[2] - radius, centre[2] + radius)
-            ax3.set_box_aspect((1, 1, 1))
-        ax3.set_xlabel("x (m)", fontsize=7)
-        ax3.set_ylabel("z (m)", fontsize=7)
-        ax3.set_zlabel("up (m)", fontsize=7)
-        ax3.tick_params(labelsize=6)
-        ax3.view_init(elev=15, azim=-60)
-        ax3.set_title("3D: fitted (solid), truth at the fit's pelvis (dotted)", fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+            ident = ids[person] if person < len(ids) else person
+            people.append(PersonView(joints=body, colour=track_colour(ident, person),
+                                     triangles=meshes.get(ident),
+                                     truth=true[matched[person]] if person in matched else None))
+        # Time in the bag (the recorded receive times include the node's queue).
+        t = (truth[source].stamp_ns - truth[0].stamp_ns) * 1e-9 if source is not None else 0.0
+        moments.append(Moment(title=f"t = {t:.1f} s (output frame {index})",
+                              world_from_camera=world, people=people,
+                              keypoints=list(keypoints[source]) if source is not None else [],
+                              intrinsics=intrinsics))
+    draw_moments(moments, path, title=f"mfpm_node on {bag.name}")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -240,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print("mfpm_demo summary\n" + "\n".join(f"  {line}" for line in text.splitlines()))
     print(f"  picture:    {sheet}")
+    print(f"  foxglove:   open {recorded} (File > Open local file), then Layouts > Import from "
+          f"file: {FOXGLOVE_LAYOUT} (3D panel in frame world, markers, joints, fit latency)")
     print(f"  total time: {time.monotonic() - started:.0f} s")
     return 0
 

@@ -16,9 +16,9 @@ setting="same-model", view_deg=None, start_ns=0, config=None, model=None) -> Syn
   spaces also accepted, e.g. ``"turn_right"``) or ``"demo"`` (person 1 walks and turns around a
   loop for the whole sequence; person 2 starts walking in from outside the right image border at
   4 s (in view, truncated, from about 4.8 s), stops beside the loop and stands chatting; further
-  people enter 2 s apart), or ``"leave"`` (the demo's scene, 4 s by default, with person 2
-  standing beside the loop from the start and walking out of the right image border from 1 s:
-  out of view from about 3.5 s). For an action, ``people`` > 1 puts several
+  people enter 2 s apart), or ``"leave"`` (the demo's scene, 2.5 s by default, with person 2
+  standing beside the loop from the start and walking out of the right image border from
+  0.5 s: out of view from about 2 s). For an action, ``people`` > 1 puts several
   people side by side, each with its own shape, phase, heading and head motion.
 * ``seconds``: default ``DEFAULT_SECONDS[name]`` (10 s for ``demo``); ``rate_hz`` frames/s.
 * ``layout``: ``"body25" | "coco17" | "coco18"`` (the keypoint order is

@@ -173,7 +173,7 @@ ACTION_SPECS: dict[str, Action] = {a.name: a for a in (
 )}
 
 DEFAULT_SECONDS: dict[str, float] = {**{a: s.default_seconds for a, s in ACTION_SPECS.items()},
-                                     "demo": 10.0, "leave": 4.0}
+                                     "demo": 10.0, "leave": 2.5}
 
 
 def canonical_name(name: str) -> str:

@@ -139,8 +139,8 @@ def _person_motion(seq_name: str, action_name: str, person: int, t: np.ndarray, 
         stay, _ = action_pose(action, t, rng, cfg)
         w = _smoothstep((t - leave_s) / 1.0)
         euler = (1 - w)[:, None, None] * stay + w[:, None, None] * walk
-        # From standing to full speed (ease-in): the mirror image of walking in.
-        u = np.clip((t - leave_s) / 3.5, 0.0, 1.0)
+        # From standing to a brisk walk (ease-in: 3 m in 2 s).
+        u = np.clip((t - leave_s) / 2.0, 0.0, 1.0)
         pos = (u ** 2)[:, None] * exit[None]
         walk_heading = np.degrees(np.arctan2(exit[0], exit[1]))
         turn = (walk_heading - final_heading + 180.0) % 360.0 - 180.0
@@ -232,10 +232,10 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
                 slots.append(np.zeros(2)); enters.append(0.0); entries.append(None)
             elif leave:
                 # People beside the loop from the start; each walks out of the right image
-                # border, the first at 1 s, the others 2 s apart.
+                # border, the first at 0.5 s, the others 1.5 s apart.
                 slots.append((2.3 + 0.9 * (p - 1)) * across + 0.5 * toward)
                 enters.append(0.0); entries.append(None)
-                exits[p] = (1.0 + 2.0 * (p - 1), across * 3.0 + srng.normal(0, 0.2, 2))
+                exits[p] = (0.5 + 1.5 * (p - 1), across * 3.0 + srng.normal(0, 0.2, 2))
             else:
                 # Entrants stand to the right of the walking loop, walk in from outside the
                 # right image border (truncated keypoints on the way in).
