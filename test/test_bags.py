@@ -25,6 +25,7 @@ BAGS = REPO / "bags"
 # Committed bag -> the input type its /keypoints carries.
 COMMITTED = {
     "demo.mcap": "float32_multiarray",
+    "leave.mcap": "float32_multiarray",
     "yolo.mcap": "yolo",
     "hri_skeleton2d.mcap": "hri_skeleton2d",
     "openpose_ros.mcap": "openpose_ros",
@@ -97,7 +98,14 @@ def test_committed_bag_reads_back_with_mcap(committed):
     path, input_type = committed
     profile, messages, summary = read_with_mcap(path)
     assert profile == "ros2"
-    assert set(messages) == {TOPIC_CAMERA_INFO, TOPIC_KEYPOINTS, TOPIC_GT_JOINTS, TOPIC_GT_SMPL}
+    assert set(messages) == {TOPIC_CAMERA_INFO, TOPIC_KEYPOINTS, TOPIC_GT_JOINTS, TOPIC_GT_SMPL,
+                             "/tf_static"}
+    # /tf_static first, once, at the first frame's time, latched like a static broadcaster's.
+    [(tf_time, tf_message)] = messages["/tf_static"]
+    assert tf_time == messages[TOPIC_CAMERA_INFO][0][0]
+    assert [t.child_frame_id for t in tf_message.transforms] == ["camera_link", "camera_optical_frame"]
+    tf_channel = next(c for c in summary.channels.values() if c.topic == "/tf_static")
+    assert "durability: transient_local" in tf_channel.metadata["offered_qos_profiles"]
     types = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
     assert types[TOPIC_KEYPOINTS] == message_type_name(input_type)
     for channel in summary.channels.values():
@@ -298,8 +306,9 @@ def _readme_commands() -> dict[str, list[str]]:
     return commands
 
 
-def _numbers(msg) -> np.ndarray:
-    """Every number in a decoded message, flattened (field order), for a tolerant comparison."""
+def _numbers(msg, texts: list | None = None) -> np.ndarray:
+    """Every number in a decoded message, flattened (field order), for a tolerant comparison;
+    its strings (frame ids, labels) go to `texts`, to be compared exactly."""
     values = []
 
     def walk(value):
@@ -314,6 +323,8 @@ def _numbers(msg) -> np.ndarray:
                 walk(item)
         elif isinstance(value, (int, float)) and not isinstance(value, bool):
             values.append(float(value))
+        elif isinstance(value, str) and texts is not None:
+            texts.append(value)
     walk(msg)
     return np.asarray(values)
 
@@ -336,6 +347,8 @@ def test_readme_commands_remake_the_committed_bags(tmp_path):
                {t: i.message_count for t, i in new.topics.items()}, name
         for a, b in zip(old.messages(), new.messages()):
             assert (a.topic, a.log_time_ns) == (b.topic, b.log_time_ns), name
-            x, y = _numbers(a.msg), _numbers(b.msg)
+            texts_a, texts_b = [], []
+            x, y = _numbers(a.msg, texts_a), _numbers(b.msg, texts_b)
+            assert x.size > 0 and texts_a == texts_b, f"{name} {a.topic} at {a.log_time_ns}"
             assert x.shape == y.shape and np.allclose(x, y, rtol=1e-6, atol=1e-4), \
                 f"{name} {a.topic} at {a.log_time_ns}: regenerate with bags/README.md's command"

@@ -84,9 +84,10 @@ def assert_upright(messages, topic: str, *, on_ground: bool) -> None:
     people = people_in_world(messages, transforms, topic)
     assert people, f"no people on {topic}"
     for index, joints in people:
-        head = joints[NOSE, 2]
-        feet = joints[FEET, 2].max()
-        assert head > feet + 1.0, f"{topic} frame {index}: head z {head:.2f}, feet z {feet:.2f}"
+        head, feet = joints[NOSE, 2], joints[FEET, 2]
+        # Above every foot point (a running stride lifts one by 0.4 m), well above the lowest.
+        assert head > feet.max() + 0.3 and head > feet.min() + 1.0, \
+            f"{topic} frame {index}: head z {head:.2f}, feet z {feet.min():.2f}..{feet.max():.2f}"
         assert joints[NECK, 2] > joints[MID_HIP, 2]
         if on_ground:   # ground truth stands on the plane z = 0 of world
             assert abs(joints[FEET, 2].min()) < 0.03, f"frame {index}: lowest foot {joints[FEET, 2].min()}"
