@@ -20,6 +20,8 @@ from mfpm_ros.bags.make_bag import (TOPIC_CAMERA_INFO, TOPIC_GT_JOINTS, TOPIC_GT
                                TOPIC_KEYPOINTS, make_bag)
 from msg_adapters.encoders import YOLO_KEYPOINT_THRESHOLD
 
+from bag_helpers import read_rosbags
+
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / "bags"
 # Committed bag -> the input type its /keypoints carries.
@@ -64,15 +66,8 @@ def read_with_mcap(path: Path):
 
 def read_with_rosbags(path: Path):
     """{topic: [(log_time, decoded)]} and {topic: msgtype} via rosbags' AnyReader."""
-    from rosbags.highlevel import AnyReader
-
-    messages, types = defaultdict(list), {}
-    with AnyReader([path]) as reader:
-        for connection in reader.connections:
-            types[connection.topic] = connection.msgtype
-        for connection, timestamp, raw in reader.messages():
-            messages[connection.topic].append((timestamp, reader.deserialize(raw, connection.msgtype)))
-    return messages, types
+    messages, types, _ = read_rosbags(path)
+    return {topic: [(t, msg) for t, msg, _ in entries] for topic, entries in messages.items()}, types
 
 
 @pytest.fixture(scope="module", params=sorted(COMMITTED))

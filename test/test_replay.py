@@ -61,7 +61,7 @@ def test_one_output_per_frame_with_the_input_times(demo_replay):
     # Float32MultiArray has no header: the replay stamps a frame with its log time, as the
     # node stamps it on receipt.
     assert [f.stamp_ns for f in joints] == inputs
-    assert {m.msg.header.frame_id for m in result.messages(["/mfpm/joints"])} == {"camera"}
+    assert {m.msg.header.frame_id for m in result.messages(["/mfpm/joints"])} == {"camera_optical_frame"}
     # /diagnostics once a second of log time, plus the totals at the end.
     diagnostics = list(result.messages(["/diagnostics"]))
     assert len(diagnostics) >= 7

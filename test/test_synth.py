@@ -125,6 +125,25 @@ def test_truncation_at_the_image_border():
     assert seen_two
 
 
+def test_leave_person_two_walks_out_and_the_camera_pose_is_known():
+    seq = S.make_sequence("leave", people=2, rate_hz=10.0, seed=0)
+    people = [len(f.track_ids) for f in seq.frames]
+    assert people[0] == 2 and people[-1] == 1
+    gone = people.index(1)
+    assert set(people[gone:]) == {1} and seq.frames[-1].track_ids == ["1"]
+    assert 1.0 < seq.frames[gone].stamp_ns * 1e-9 < 2.5
+    # The camera pose maps the camera-frame truth back onto the ground (y = 0, y up).
+    R, c = seq.camera_rotation, seq.camera_centre
+    for f in seq.frames:
+        world = f.joints3d @ R + c          # R is world -> camera: p_world = R^T p_cam + c
+        feet = world[:, [11, 14, 19, 20, 21, 22, 23, 24], 1]
+        assert np.allclose(feet.min(axis=1), 0.0, atol=1e-6)
+    assert seq.camera_height_m == pytest.approx(c[1])
+    forward = R[2]
+    assert seq.camera_pitch_rad == pytest.approx(np.arcsin(-forward[1]))
+    assert abs(R[0, 1]) < 1e-12                   # image x stays horizontal: no roll
+
+
 def test_mismatch_is_not_representable_and_focal_differs():
     a = _seq("Walking", seed=9, setting="same-model")
     b = _seq("Walking", seed=9, setting="mismatch")

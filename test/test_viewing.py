@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+
+from bag_helpers import read_rosbags
 
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / "bags"
@@ -28,21 +29,6 @@ COMMITTED = ("demo.mcap", "leave.mcap", "yolo.mcap", "hri_skeleton2d.mcap", "ope
 NOSE, NECK, MID_HIP = 0, 1, 8
 FEET = [11, 14, 19, 20, 21, 22, 23, 24]        # BODY_25 ankles, toes, heels
 MARKER_ADD, MARKER_DELETE, MARKER_DELETEALL = 0, 2, 3
-
-
-def read_bag(path: Path):
-    """{topic: [(log_time, decoded, raw)]}, {topic: msgtype}, and rosbags' typestore."""
-    from rosbags.highlevel import AnyReader
-
-    messages, types = defaultdict(list), {}
-    with AnyReader([path]) as reader:
-        for connection in reader.connections:
-            types[connection.topic] = connection.msgtype
-        for connection, timestamp, raw in reader.messages():
-            messages[connection.topic].append(
-                (timestamp, reader.deserialize(raw, connection.msgtype), bytes(raw)))
-        store = reader.typestore
-    return messages, types, store
 
 
 def world_from(transforms, frame: str) -> np.ndarray:
@@ -106,7 +92,7 @@ def assert_zero_padding(messages, types, store) -> None:
 def committed(request):
     path = BAGS / request.param
     assert path.is_file(), f"{path} missing: make it with the command in bags/README.md"
-    return read_bag(path)
+    return read_rosbags(path)
 
 
 def test_committed_bag_people_upright_in_world(committed):
@@ -130,7 +116,7 @@ def test_make_bag_output_upright_and_zero_padded(tmp_path):
                            "--seconds", "0.3", "--input-type", "pose_array", "--view-deg", "140",
                            "-o", str(out)], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    messages, types, store = read_bag(out)
+    messages, types, store = read_rosbags(out)
     assert_upright(messages, "/ground_truth/joints", on_ground=True)
     assert_zero_padding(messages, types, store)
 
@@ -147,7 +133,7 @@ def leave_replays(tmp_path_factory):
                                "-o", str(out / name)], capture_output=True, text=True, timeout=900)
         assert done.returncode == 0, done.stderr
         paths.append(out / name)
-    return paths, read_bag(paths[0])
+    return paths, read_rosbags(paths[0])
 
 
 def test_replaying_twice_gives_identical_bytes(leave_replays):
@@ -239,7 +225,7 @@ def test_replay_of_a_bag_without_tf_puts_the_camera_where_it_is_told(tmp_path):
                            "--no-mesh", "--camera-height", "1.2", "--camera-pitch", "5"],
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
-    messages, _, _ = read_bag(out)
+    messages, _, _ = read_rosbags(out)
     transforms = [t for _, msg, _ in messages["/tf_static"] for t in msg.transforms]
     camera = world_from(transforms, "camera_optical_frame")
     assert camera[2, 3] == pytest.approx(1.2)
@@ -251,3 +237,58 @@ def test_replay_of_a_bag_without_tf_puts_the_camera_where_it_is_told(tmp_path):
                             "-o", str(tmp_path / "x.mcap"), "--camera-height", "1.2"],
                            capture_output=True, text=True, timeout=120)
     assert again.returncode == 1 and "has its own /tf_static" in again.stderr
+
+
+# --------------------------------------------------------------------------- the Foxglove layout
+
+def test_foxglove_layout_shows_the_outputs_in_world():
+    import json
+
+    from mfpm_ros.ros.pipeline import TIMING_KEYS, PipelineStats
+    from mfpm_ros.tools.demo import FOXGLOVE_LAYOUT
+
+    assert FOXGLOVE_LAYOUT == REPO / "docs" / "foxglove_layout.json"
+    layout = json.loads(FOXGLOVE_LAYOUT.read_text())
+    panels = layout["configById"]
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    assert sorted(leaves(layout["layout"])) == sorted(panels)
+    [three_d] = [config for name, config in panels.items() if name.startswith("3D!")]
+    assert three_d["followTf"] == "world"
+    assert {"/mfpm/markers", "/mfpm/joints"} <= set(three_d["topics"])
+    assert three_d["topics"]["/mfpm/markers"]["visible"]
+    # The plotted keys are the fit latencies the node's /diagnostics carries.
+    [plot] = [config for name, config in panels.items() if name.startswith("Plot!")]
+    plotted = {path["value"].split('key=="')[1].split('"')[0] for path in plot["paths"]}
+    assert plotted == set(TIMING_KEYS) <= set(PipelineStats().summary())
+    assert all(path["value"].startswith("/diagnostics.status[0].values[:]") for path in plot["paths"])
+
+
+# --------------------------------------------------------------------------- the picture
+
+def test_picture_of_moments_draws_meshes_on_the_ground(tmp_path):
+    from mfpm_ros.bench.figure import Moment, PersonView, _simplified, draw_moments
+    from mfpm_ros.bench.synth import make_sequence
+    from msg_adapters.frames import transform_points, world_from_optical
+
+    seq = make_sequence("leave", people=2, seconds=0.1)
+    world = world_from_optical(seq.camera_height_m, seq.camera_pitch_rad)
+    frame = seq.frames[0]
+    meshes = [vertices[seq.faces] for vertices in seq.vertices(0)]
+    # The drawing mesh: far fewer triangles, the same body (extent within 4 cm).
+    simple = _simplified(meshes[0])
+    assert len(simple) < len(meshes[0]) / 4
+    for a, b in ((meshes[0].reshape(-1, 3), simple.reshape(-1, 3)),):
+        assert np.abs(a.min(0) - b.min(0)).max() < 0.04 and np.abs(a.max(0) - b.max(0)).max() < 0.04
+    # In world the true people stand on z = 0 with the head at a person's height.
+    body = transform_points(world, meshes[0].reshape(-1, 3))
+    assert abs(body[:, 2].min()) < 0.05 and 1.4 < body[:, 2].max() < 2.1
+    camera = seq.fit_camera
+    people = [PersonView(joints=j, colour=(0.3, 0.5, 0.9), triangles=m, truth=j)
+              for j, m in zip(frame.joints3d, meshes)]
+    moment = Moment("t = 0", world, people, list(frame.keypoints),
+                    (camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height))
+    path = draw_moments([moment, moment], tmp_path / "sheet.png", title="test")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
