@@ -19,6 +19,7 @@ LIGHT = np.array([0.35, -0.45, 0.82]) / np.linalg.norm([0.35, -0.45, 0.82])
 # Meshes are simplified for drawing by merging the vertices within one cell of a grid this fine:
 # ~25k triangles become ~3k, indistinguishable at this size, and matplotlib draws them quickly.
 DRAW_CELL_M = 0.035
+TRUTH_COLOUR = "#e0a800"    # gold: visible on every track colour and on the ground
 
 
 @dataclass
@@ -172,7 +173,7 @@ def draw_moments(moments: list[Moment], path: Path, *, title: str = "") -> Path:
         for joints, _, truth in people_world:
             _draw_skeleton(ax, joints, "k", "-", 0.8)
             if truth is not None:
-                _draw_skeleton(ax, truth, "tab:red", ":", 1.2)
+                _draw_skeleton(ax, truth, TRUTH_COLOUR, ":", 1.5)
         # Equal scales: the box has the proportions of the data's extent.
         ax.set_xlim(low[0], high[0])
         ax.set_ylim(low[1], high[1])
@@ -186,7 +187,8 @@ def draw_moments(moments: list[Moment], path: Path, *, title: str = "") -> Path:
         ax.set_title(moment.title, fontsize=8)
         if moment.intrinsics is not None:
             _inset(ax, moment)
-    legend = "fitted mesh and skeleton (black) on the ground of world; truth dotted red, at the fit's pelvis"
+    legend = ("fitted mesh and skeleton (black) on the ground of world; truth dotted gold, at the "
+              "fit's pelvis")
     fig.suptitle((title + "\n" if title else "") + legend, fontsize=9)
     fig.subplots_adjust(left=0.01, right=0.99, bottom=0.02, top=0.86, wspace=0.02)
     path = Path(path)
