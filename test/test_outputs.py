@@ -132,6 +132,44 @@ def test_markers_per_person_namespaces_header_and_lifetime():
     assert_no_nan(markers)
 
 
+def test_a_person_gone_is_deleted_in_every_namespace_and_a_kept_mesh_is_not():
+    rng = np.random.default_rng(5)
+    a, b = make_result(rng, 4), make_result(rng, 9)
+    faces = random_faces(rng, 300, 50)
+    shown: set = set()
+
+    def actions(results, with_mesh, drop_mesh=False):
+        kwargs = dict(shown=shown, drop_mesh=drop_mesh)
+        before = set(shown)
+        built = build_markers(results, STAMP_NS, FRAME, faces, 0.5, with_mesh, **kwargs)
+        shown.clear()
+        shown.update(before)
+        fast = outputs.build_markers_cdr(results, STAMP_NS, FRAME, faces, 0.5, with_mesh, **kwargs)
+        assert deserialize_message(fast, MarkerArray) == built     # both paths, same state change
+        return {(m.ns, m.id): m.action for m in built.markers}
+
+    assert set(actions([a, b], True).values()) == {Marker.ADD}
+    # b is gone, no mesh this frame: b's three markers are deleted, a's mesh stays up.
+    second = actions([a], False)
+    assert {key for key, act in second.items() if act == Marker.DELETE} == {
+        ("joints", 9), ("skeleton", 9), ("mesh", 9)}
+    assert ("mesh", 4) in shown and ("mesh", 9) not in shown
+    # The mesh switched off: a's mesh goes too, nothing else.
+    third = actions([a], False, drop_mesh=True)
+    assert {key for key, act in third.items() if act == Marker.DELETE} == {("mesh", 4)}
+    assert shown == {("joints", 4), ("skeleton", 4)}
+    # Nobody: one DELETEALL, and nothing is left to delete later.
+    assert list(actions([], False).values()) == [Marker.DELETEALL] and not shown
+    # The mesh is opaque by default; mesh_alpha sets it.
+    mesh = [m for m in build_markers([a], STAMP_NS, FRAME, faces, 0.5, True).markers if m.ns == "mesh"]
+    assert mesh[0].color.a == 1.0
+    mesh = [m for m in build_markers([a], STAMP_NS, FRAME, faces, 0.5, True, mesh_alpha=0.5).markers
+            if m.ns == "mesh"]
+    assert mesh[0].color.a == 0.5
+    with pytest.raises(ValueError, match="mesh_alpha"):
+        build_markers([a], STAMP_NS, FRAME, faces, 0.5, True, mesh_alpha=0.0)
+
+
 def test_body25_bones_form_one_tree_over_all_points():
     children = [child for _, child in BODY25_BONES]
     assert len(BODY25_BONES) == 24 and sorted(children + [1]) == list(range(25))  # neck is root
