@@ -103,7 +103,8 @@ def test_output_reads_with_rosbags(demo_replay):
     assert types == {"/mfpm/joints": "geometry_msgs/msg/PoseArray",
                      "/mfpm/smpl": "std_msgs/msg/Float32MultiArray",
                      "/mfpm/markers": "visualization_msgs/msg/MarkerArray",
-                     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}
+                     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+                     "/tf_static": "tf2_msgs/msg/TFMessage"}     # copied from the input bag
     assert counts == Counter({t: i.message_count for t, i in open_bag(out).topics.items()})
 
 

@@ -190,7 +190,7 @@ def draw_moments(moments: list[Moment], path: Path, *, title: str = "") -> Path:
     legend = ("fitted mesh and skeleton (black) on the ground of world; truth dotted gold, at the "
               "fit's pelvis")
     fig.suptitle((title + "\n" if title else "") + legend, fontsize=9)
-    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.02, top=0.86, wspace=0.02)
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.02, top=0.82, wspace=0.02)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
