@@ -78,9 +78,13 @@ def test_play_then_record_keeps_every_byte(short_bag, tmp_path, ros_process):
 
     bag = open_bag(short_bag)
     out = tmp_path / "recorded.mcap"
-    stop_after = [f"--stop-after={t}={bag.count(t)}" for t in sorted(bag.topics)]
-    recorder = ros_process(record(out, "--topics", *sorted(bag.topics), *stop_after))
-    player = ros_process(play(short_bag, "--rate", "4", "--wait-for-subscribers"))
+    # /tf_static's tf2_msgs is not installed with the PyPI wheels: it cannot go over DDS, and
+    # comes into the recording from the file instead (as make demo does it).
+    topics = sorted(t for t in bag.topics if t != "/tf_static")
+    stop_after = [f"--stop-after={t}={bag.count(t)}" for t in topics]
+    recorder = ros_process(record(out, "--topics", *topics, *stop_after,
+                                  "--tf-static-from", str(short_bag)))
+    player = ros_process(play(short_bag, "--rate", "4", "--wait-for-subscribers", "--topics", *topics))
     assert wait_exit(recorder) == 0, recorder.output()
     assert wait_exit(player) == 0, player.output()
     assert "published 360 messages" in player.output()
@@ -88,6 +92,7 @@ def test_play_then_record_keeps_every_byte(short_bag, tmp_path, ros_process):
     # DDS carries the serialized payload padded with zeros to a multiple of 4 bytes, and a raw
     # subscription (like rosbag2's) hands over the padded payload: the bytes sent, then padding.
     sent = {t: [raw + b"\0" * (-len(raw) % 4) for raw in v] for t, v in _raw_by_topic(short_bag).items()}
+    sent["/tf_static"] = _raw_by_topic(short_bag)["/tf_static"]      # copied, not sent
     assert _raw_by_topic(out) == sent
     recorded = open_bag(out)
     for topic, info in bag.topics.items():
