@@ -292,12 +292,15 @@ def joints_array(msg) -> np.ndarray:
     return points.reshape(-1, 25, 3)
 
 
+MARKER_ADD = 0    # visualization_msgs/Marker.ADD; DELETE markers of people gone are not counted
+
+
 def marker_namespaces(msg) -> set[str]:
-    return {m.ns for m in msg.markers}
+    return {m.ns for m in msg.markers if m.action == MARKER_ADD}
 
 
 def marker_ids(msg, ns: str = "joints") -> list[int]:
-    return sorted(m.id for m in msg.markers if m.ns == ns)
+    return sorted(m.id for m in msg.markers if m.ns == ns and m.action == MARKER_ADD)
 
 
 def all_finite(msg) -> bool:

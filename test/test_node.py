@@ -22,7 +22,7 @@ from mfpm_ros.bench.metrics import pa_mpjpe
 
 from node_helpers import (CAMERA_PARAMETERS, NodeUnderTest, all_finite, float32_message,
                           started_nodes,
-                          joints_array, malformed_float32_messages, marker_ids,
+                          joints_array, malformed_float32_messages, MARKER_ADD, marker_ids,
                           marker_namespaces, nan_float32_message, node_command,
                           pose_array_message, sequence, stamp_ns)
 from ros_harness import REPO, RosProcess, TestNode, wait_until
@@ -199,7 +199,8 @@ def test_two_people_keep_two_stable_tracks(nodes):
     assert all(frame_ids == ids[0] for frame_ids in ids), ids
     for ns in ("skeleton",):
         assert all(marker_ids(markers, ns) == ids[0] for _, _, markers in outputs)
-    colours = {(m.color.r, m.color.g, m.color.b) for m in outputs[0][2].markers if m.ns == "joints"}
+    colours = {(m.color.r, m.color.g, m.color.b) for m in outputs[0][2].markers
+               if m.ns == "joints" and m.action == MARKER_ADD}
     assert len(colours) == 2
     for frame, (joints, smpl, _) in zip(frames, outputs):
         assert len(joints.poses) == 50 and len(smpl.data) == 170
