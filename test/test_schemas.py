@@ -73,8 +73,12 @@ def test_every_dependency_once_and_complete(type_name):
 
 def test_third_party_copies_are_complete():
     copies = sorted(p.relative_to(THIRD_PARTY_DIR) for p in THIRD_PARTY_DIR.rglob("*.msg"))
-    assert len(copies) == 21, copies            # yolo_msgs 12, hri_msgs 2, openpose_ros 4, openpose_ros2 3
+    # yolo_msgs 12, hri_msgs 2, openpose_ros 4, openpose_ros2 3; tf2_msgs 1 (the PyPI wheels
+    # lack it; its one line is geometry2's tf2_msgs/msg/TFMessage.msg)
+    assert len(copies) == 22, copies
     assert (THIRD_PARTY_DIR / "README.md").is_file()
+    assert (THIRD_PARTY_DIR / "tf2_msgs" / "TFMessage.msg").read_text() == \
+        "geometry_msgs/TransformStamped[] transforms\n"
 
 
 @pytest.mark.shared_data("msgs")
@@ -82,7 +86,8 @@ def test_third_party_copies_are_verbatim():
     """The vendored definitions are byte for byte those of the upstream packages (kept in
     ../shared/msgs, where the copies came from)."""
     upstream = shared_path("msgs")
-    copies = sorted(p.relative_to(THIRD_PARTY_DIR) for p in THIRD_PARTY_DIR.rglob("*.msg"))
+    copies = sorted(p.relative_to(THIRD_PARTY_DIR) for p in THIRD_PARTY_DIR.rglob("*.msg")
+                    if p.parent.name != "tf2_msgs")        # not a detector message: see above
     for relative in copies:
         assert (THIRD_PARTY_DIR / relative).read_bytes() == (upstream / relative).read_bytes()
 
