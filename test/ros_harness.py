@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from mfpm_ros import live_run
+from mfpm_ros.ros import processes as live_run
 from mfpm_ros.ros.processes import DomainLease  # noqa: F401  (re-exported for the fixtures)
 
 REPO = Path(__file__).resolve().parents[1]

@@ -107,21 +107,21 @@ def test_launch_file_is_valid_python_with_the_launch_entry_point():
 def test_fast_dds_profile_only_when_the_user_has_none(monkeypatch):
     import xml.etree.ElementTree as ElementTree
 
-    from mfpm_ros import node as node_module
+    from mfpm_ros.ros import fast_dds as node_module
 
-    for name in node_module._DDS_SETTINGS + ("RMW_IMPLEMENTATION",):
+    for name in node_module.DDS_SETTINGS + ("RMW_IMPLEMENTATION",):
         monkeypatch.delenv(name, raising=False)
-    path = node_module._configure_fast_dds()
+    path = node_module.configure_fast_dds()
     try:
         assert path and ElementTree.parse(path).getroot().tag.endswith("profiles")
         assert node_module.os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == path
     finally:
         node_module.os.unlink(path)
     monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", "/users/own.xml")
-    assert node_module._configure_fast_dds() is None
+    assert node_module.configure_fast_dds() is None
     monkeypatch.delenv("FASTRTPS_DEFAULT_PROFILES_FILE")
     monkeypatch.setenv("RMW_IMPLEMENTATION", "rmw_cyclonedds_cpp")
-    assert node_module._configure_fast_dds() is None
+    assert node_module.configure_fast_dds() is None
 
 
 def test_params_file_loads(nodes):

@@ -68,7 +68,7 @@ def anny_model():
     if "ANNY_CACHE_DIR" not in os.environ:
         # A cache inside the repository (ignored by git) so CI and make share one build.
         anny.paths.set_anny_cache_path(REPO / ".cache" / "anny")
-    from mfpm_ros import open_model_build
+    from mfpm_ros.model import open_model_build
 
     return open_model_build.load_anny_model()
 
@@ -76,7 +76,7 @@ def anny_model():
 @pytest.fixture(scope="module")
 def rebuilt(anny_model):
     """(arrays, details) of a fresh build (a few seconds once Anny is cached)."""
-    from mfpm_ros import open_model_build
+    from mfpm_ros.model import open_model_build
 
     details: dict = {}
     built = open_model_build.build(anny_model, log=lambda msg: None, details=details)
@@ -205,7 +205,7 @@ def anny_equivalent_pose(model, rest_heads_smpl, smpl_rotations, transl, tpose_r
     also get the translation that keeps them rigid with it (SMPL's hand turns about the middle
     knuckle, Anny's fingers about their own knuckles).
     """
-    from mfpm_ros import open_model_build as ob
+    from mfpm_ros.model import open_model_build as ob
 
     C = torch.as_tensor(ob.ANNY_TO_SMPL, dtype=torch.float64)
     labels, parents = list(model.bone_labels), list(model.bone_parents)
@@ -247,7 +247,7 @@ def pose_anny(model, coefficients, deltas):
     """Anny's own forward (its skinning) for blendshape coefficients (B, K) and local-ref
     deltas: (bone heads (B, nbones, 3), vertices (B, V, 3)), both in SMPL axes."""
     from anny.models.rigged_model import RiggedModelWithLinearBlendShapes
-    from mfpm_ros import open_model_build as ob
+    from mfpm_ros.model import open_model_build as ob
 
     C = torch.as_tensor(ob.ANNY_TO_SMPL, dtype=torch.float64)
     # The Anny subclass's forward takes phenotypes; the base forward takes the coefficients.
@@ -260,7 +260,7 @@ def pose_anny(model, coefficients, deltas):
 def posed_pair(arrays, anny_model, rebuilt):
     """20 random adult shapes (beta ~ N(0, 1)) in 20 random poses, on both models."""
     from smplx.lbs import batch_rodrigues
-    from mfpm_ros import open_model_build as ob
+    from mfpm_ros.model import open_model_build as ob
 
     _, details = rebuilt
     B = 20
@@ -288,7 +288,7 @@ def posed_pair(arrays, anny_model, rebuilt):
 
 
 def test_joints_equal_anny_bone_heads(posed_pair, anny_model):
-    from mfpm_ros import open_model_build as ob
+    from mfpm_ros.model import open_model_build as ob
 
     labels = list(anny_model.bone_labels)
     idx = [labels.index(bone) for bone in ob.SMPL_BONES]
@@ -323,7 +323,7 @@ def test_vertices_match_anny_skinning(posed_pair, arrays):
 def test_adult_phenotypes_are_reproduced_by_ten_betas(arrays, anny_model, rebuilt):
     """Random Anny adults (its own phenotype sampler, another seed), T-posed by Anny itself,
     are fitted by the 10 betas (least squares on the skin) with a small residual."""
-    from mfpm_ros import open_model_build as ob
+    from mfpm_ros.model import open_model_build as ob
 
     _, details = rebuilt
     m = anny_model
@@ -354,7 +354,7 @@ def test_adult_phenotypes_are_reproduced_by_ten_betas(arrays, anny_model, rebuil
 
 
 def test_rebuild_reproduces_committed_file(rebuilt):
-    from mfpm_ros import open_model_build
+    from mfpm_ros.model import open_model_build
 
     built, details = rebuilt
     assert open_model_build.compare(built, MODEL_PATH) == []
