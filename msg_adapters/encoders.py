@@ -30,7 +30,8 @@ def _header(stamp_ns: int, frame_id: str):
 
 
 def camera_info_message(camera, stamp_ns: int, frame_id: str = CAMERA_FRAME):
-    """sensor_msgs/CameraInfo of a pinhole camera without distortion (synth.PinholeCamera)."""
+    """sensor_msgs/CameraInfo of a pinhole camera without distortion (any object with fx, fy,
+    cx, cy, width, height: mfpm_ros.geometry.Camera)."""
     from sensor_msgs.msg import CameraInfo
 
     k = [camera.fx, 0.0, camera.cx, 0.0, camera.fy, camera.cy, 0.0, 0.0, 1.0]

@@ -30,6 +30,7 @@ import operator
 import struct
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseArray, Quaternion
@@ -118,31 +119,11 @@ def _float32(value: float) -> float:
 
 
 def rotations_to_quaternions(rotations: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotation matrices -> (N, 4) unit quaternions (x, y, z, w), w >= 0.
-
-    Each row is computed from the largest of |w|, |x|, |y|, |z| (the well-conditioned branch),
-    so matrices near 180-degree rotations stay accurate; the result is renormalised, which also
-    absorbs small non-orthogonality from float32 fits.
-    """
+    """(N, 3, 3) rotation matrices -> (N, 4) unit quaternions in geometry_msgs/Quaternion's
+    field order (x, y, z, w), w >= 0. scipy's Rotation returns scalar-last quaternions, the
+    same order; a slightly non-orthogonal matrix (a float32 fit) gives the nearest rotation's."""
     m = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
-    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
-    m10, m11, m12 = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
-    m20, m21, m22 = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
-    # 4 * squares of w, x, y, z (before taking the largest).
-    four_sq = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22,
-                        1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=1)
-    # candidates[:, k] = 4 * q_k * (w, x, y, z) for each choice k of the large component.
-    candidates = np.stack([
-        np.stack([four_sq[:, 0], m21 - m12, m02 - m20, m10 - m01], axis=1),
-        np.stack([m21 - m12, four_sq[:, 1], m01 + m10, m02 + m20], axis=1),
-        np.stack([m02 - m20, m01 + m10, four_sq[:, 2], m12 + m21], axis=1),
-        np.stack([m10 - m01, m02 + m20, m12 + m21, four_sq[:, 3]], axis=1),
-    ], axis=1)
-    best = np.argmax(four_sq, axis=1)
-    wxyz = candidates[np.arange(len(m)), best]
-    wxyz /= np.linalg.norm(wxyz, axis=1, keepdims=True)
-    wxyz *= np.where(wxyz[:, :1] < 0, -1.0, 1.0)
-    return wxyz[:, [1, 2, 3, 0]]
+    return Rotation.from_matrix(m).as_quat(canonical=True)
 
 
 def _stamp(stamp_ns) -> tuple[int, int]:

@@ -14,7 +14,7 @@ import torch
 from mfpm_ros.model.body_model import SMPL_JOINT_NAMES, load_body_model
 from mfpm_ros.fitting import Camera
 from mfpm_ros.fitting.priors import neutral_pose_rad
-from mfpm_ros.fitting.rotations import matrix_to_aa, rot_x, rot_y
+from mfpm_ros.geometry.rotations import about_axis, matrix_to_axis_angle
 from mfpm_ros.model.keypoints import LAYOUTS, keypoint_regressor
 
 CAMERA = Camera.from_image(1280, 720, 900.0)
@@ -65,8 +65,9 @@ def person_params(pose: dict, *, betas=None, yaw_deg=0.0, distance=3.0, x=0.0, y
     """(85,) parameters of an upright body ``distance`` m in front of the camera, turned by
     ``yaw_deg`` about its vertical axis (0 = facing the camera, +90 = facing image-right)."""
     betas = np.zeros(10) if betas is None else np.asarray(betas, dtype=np.float64)
-    rotation = rot_x(math.pi) @ rot_y(math.radians(yaw_deg)) @ rot_x(math.radians(pitch_deg))
-    return np.concatenate([betas, matrix_to_aa(rotation), body_pose(pose), [x, y, distance]])
+    rotation = about_axis("x", math.pi) @ about_axis("y", math.radians(yaw_deg)) \
+        @ about_axis("x", math.radians(pitch_deg))
+    return np.concatenate([betas, matrix_to_axis_angle(rotation), body_pose(pose), [x, y, distance]])
 
 
 def keypoints_3d(params: np.ndarray, layout: str = "body25") -> np.ndarray:
@@ -86,7 +87,7 @@ def keypoints_3d(params: np.ndarray, layout: str = "body25") -> np.ndarray:
 def detections(params: np.ndarray, layout: str = "body25", camera: Camera = CAMERA,
                noise_px: float = 0.0, seed: int = 0) -> np.ndarray:
     """(K,3) x, y, confidence 1 of the projected keypoints (optionally with Gaussian noise)."""
-    uv = camera.project_np(keypoints_3d(params, layout))
+    uv = camera.project(keypoints_3d(params, layout))
     if noise_px:
         uv = uv + np.random.default_rng(seed).normal(0.0, noise_px, uv.shape)
     return np.concatenate([uv, np.ones((len(uv), 1))], axis=1)

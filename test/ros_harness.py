@@ -18,14 +18,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from mfpm_ros import live_run
+from mfpm_ros.ros import processes
 from mfpm_ros.ros.processes import DomainLease  # noqa: F401  (re-exported for the fixtures)
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
 def ros_environment(domain_id: int, base: dict[str, str] | None = None) -> dict[str, str]:
     """Environment for a child process on the test's private, localhost-only domain."""
-    return live_run.environment(domain_id, base)
+    return processes.environment(domain_id, base)
 
 
 def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.02) -> Any:
@@ -55,7 +55,7 @@ def stop_all() -> None:
 atexit.register(stop_all)
 
 
-class RosProcess(live_run.Child):
+class RosProcess(processes.Child):
     """A child process on the test domain (the demo's and soak's process wrapper); its output
     goes to a file so pipes never fill up, and `stop()` always ends it."""
 

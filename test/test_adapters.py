@@ -551,7 +551,7 @@ def test_integral_float_stamp_is_accepted():
 def test_adapter_error_forms():
     error = AdapterError("poses[3].position.x", "expected a number")
     assert str(error) == "poses[3].position.x: expected a number" and isinstance(error, ValueError)
-    single = AdapterError("CameraInfo.k: expected 9 values, got 4")   # msg_adapters/camera.py's form
+    single = AdapterError("CameraInfo.k: expected 9 values, got 4")   # a CameraInfoError's text
     assert single.field == "CameraInfo.k"
     copy = pickle.loads(pickle.dumps(error))
     assert (copy.field, copy.problem, str(copy)) == (error.field, error.problem, str(error))

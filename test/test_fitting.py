@@ -199,5 +199,5 @@ def test_camera_convention_and_projection():
     points = torch.tensor([[[0.0, 0.0, 2.0], [1.0, -0.5, 2.0]]], dtype=torch.float64)
     uv = cam.project(points)
     np.testing.assert_allclose(uv[0].numpy(), [[320.0, 240.0], [570.0, 115.0]])
-    np.testing.assert_allclose(cam.project_np(points.numpy()), uv.numpy())
+    np.testing.assert_allclose(cam.project(points.numpy()), uv.numpy())
     assert Camera.from_image(300, 400).fx == pytest.approx(500.0)   # image diagonal

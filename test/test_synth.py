@@ -8,7 +8,8 @@ import torch
 
 from mfpm_ros.bench import metrics as M
 from mfpm_ros.bench import synth as S
-from mfpm_ros.bench.synth import bodies, motion
+from mfpm_ros.bench.synth import bodies
+from mfpm_ros.geometry.rotations import euler_to_matrix
 from mfpm_ros.model.skeleton import SMPL_JOINT_NAMES
 
 
@@ -148,11 +149,21 @@ def test_motions_are_smooth_and_in_range():
         assert np.abs(np.diff(euler[:, 1:], axis=0)).max() < 30.0, name
 
 
-def test_rotation_helpers_round_trip():
+def test_joint_angles_use_the_xyz_euler_convention_and_splines_pass_their_knots():
+    # The keyframes' anatomical angles mean R = Rx(a) Ry(b) Rz(c) (intrinsic XYZ), written
+    # out here by hand, independently of scipy.
+    def about(axis, deg):
+        c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+        i, j = [(1, 2), (2, 0), (0, 1)][axis]
+        m = np.eye(3)
+        m[i, i] = m[j, j] = c
+        m[i, j], m[j, i] = -s, s
+        return m
+
     rng = np.random.default_rng(0)
-    aa = rng.normal(size=(200, 3))
-    aa *= (rng.uniform(0, np.pi - 1e-3, 200) / np.linalg.norm(aa, axis=1))[:, None]
-    np.testing.assert_allclose(motion.matrix_to_axis_angle(motion.axis_angle_to_matrix(aa)), aa, atol=1e-8)
+    for a, b, c in rng.uniform(-170, 170, (20, 3)):
+        np.testing.assert_allclose(euler_to_matrix(np.array([a, b, c])),
+                                   about(0, a) @ about(1, b) @ about(2, c), atol=1e-12)
     # Catmull-Rom passes through its knots and is periodic when asked.
     knots = np.array([0.0, 0.3, 0.6])
     vals = np.array([[0.0], [1.0], [-1.0]])

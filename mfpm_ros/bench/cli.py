@@ -45,7 +45,7 @@ from mfpm_ros.bench import metrics as M
 from mfpm_ros.bench.plan import FULL, METHODS, QUICK, RATE_HZ, STRIDE, make_clips, plan_for
 from mfpm_ros.bench.plots import write_plots
 from mfpm_ros.bench.report import _git_commit, _machine, markdown_tables, peak_rss_mb, source_digest
-from mfpm_ros.bench.run import MethodRuns, _camera, run_methods
+from mfpm_ros.bench.run import MethodRuns, run_methods
 from mfpm_ros.bench.score import _mean, check_targets, score
 from mfpm_ros.bench.synth import ACTIONS, SETTINGS, canonical_name, make_sequence
 
@@ -105,7 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Warm up (first-call allocations, lazy imports) outside the timings.
     warm_seq = make_sequence("Walking", seconds=2 / RATE_HZ, rate_hz=RATE_HZ, seed=args.seed + 99991)
     for m in methods:
-        fitters[m].fit(warm_seq.frames[0].keypoints, warm_seq.layout, _camera(warm_seq.fit_camera))
+        fitters[m].fit(warm_seq.frames[0].keypoints, warm_seq.layout, warm_seq.fit_camera)
 
     total = len(settings) * len(actions) * plan.frames * len(methods)
     bar = tqdm(total=total, file=sys.stderr, disable=not sys.stderr.isatty(), unit="fit",

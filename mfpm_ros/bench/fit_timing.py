@@ -14,11 +14,6 @@ import numpy as np
 import torch
 
 
-def _camera(c):
-    from mfpm_ros.fitting.camera import Camera
-    return Camera(fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy, width=c.width, height=c.height)
-
-
 def bench(threads: int = 2, repeats: int = 20, people: int = 1, action: str = "Walking",
           model_path: str | None = None, seed: int = 3, config_changes: dict | None = None
           ) -> dict:
@@ -34,7 +29,7 @@ def bench(threads: int = 2, repeats: int = 20, people: int = 1, action: str = "W
     fitter = Fitter(model, FitConfig(**(config_changes or {})))
     seq = synth.make_sequence(action, people=people, seconds=(repeats + 1) / 30.0 + 0.1,
                               rate_hz=30.0, seed=seed)
-    camera = _camera(seq.fit_camera)
+    camera = seq.fit_camera
     frames = [f for f in seq.frames if len(f.keypoints) == people][:repeats + 1]
     fitter.fit(frames[0].keypoints, seq.layout, camera)          # first call builds caches
     cold_ms, cold_err, cold_iters = [], [], []

@@ -35,11 +35,6 @@ class MethodRuns:
     fallbacks: int = 0                                        # warm fits redone cold
 
 
-def _camera(pc):
-    from mfpm_ros.fitting import Camera
-    return Camera(fx=pc.fx, fy=pc.fy, cx=pc.cx, cy=pc.cy, width=pc.width, height=pc.height)
-
-
 def _params(r) -> np.ndarray:
     return np.concatenate([np.ravel(r.betas)[:10], np.ravel(r.global_orient),
                            np.ravel(r.body_pose), np.ravel(r.transl)]).astype(np.float64)
@@ -68,7 +63,7 @@ def run_methods(clips: list[Clip], fitters: dict, tracker_factory, methods: Sequ
     runs = {m: MethodRuns() for m in methods}
     for ci, clip in enumerate(clips):
         seq = clip.seq
-        cam = _camera(seq.fit_camera)
+        cam = seq.fit_camera
         layout = seq.layout
         evals = set(clip.eval_idx)
         for m in methods:

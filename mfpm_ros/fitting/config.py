@@ -46,6 +46,10 @@ class FitConfig:
     # noisy synthetic frames: LM 79 mm PA-MPJPE in ~0.1 s per person; L-BFGS with 3x the
     # iteration budget 95 mm in about twice the time]
     optimizer: str = "lm"
+    # LM's Jacobian: 'exact' (closed-form chain derivatives, KeypointForward.jacobian, and each
+    # term's own derivative) or 'finite_difference' (forward differences of one batched
+    # evaluation of all n + 1 perturbed parameter vectors) [measured: see solver.py]
+    jacobian: str = "finite_difference"
     # torch intra-op threads (torch.set_num_threads, a process-wide setting) that Fitter.fit
     # sets when it differs, and leaves set; None leaves torch's setting alone. Every op here is
     # tiny, so more threads only add synchronisation, and idle OpenMP workers spinning between
@@ -182,6 +186,8 @@ class FitConfig:
                 len(self.pose_prior_weights) != len(self.body_iterations):
             raise ValueError("pose_prior_weights, shape_prior_weights and body_iterations must "
                              "have one entry per annealing step")
+        if self.jacobian not in ("exact", "finite_difference"):
+            raise ValueError(f"jacobian must be 'exact' or 'finite_difference', not {self.jacobian!r}")
         if self.optimizer not in ("lm", "lbfgs", "adam"):
             raise ValueError(f"optimizer must be 'lm', 'lbfgs' or 'adam', not {self.optimizer!r}")
         self.pose_prior_weights = tuple(float(w) for w in self.pose_prior_weights)

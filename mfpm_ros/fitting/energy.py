@@ -7,6 +7,11 @@ solver evaluates (S, B) stacks of parameter samples at once).
 
 Image errors are in reference pixels (see ``config.py``): ``scale = reference_height_px /
 image_height`` multiplies pixel differences before they enter a term.
+
+Derivatives: a term given the derivative of its input (``d_projected_px (..., N, 2, n)``:
+the input's change per unit change of each of n parameters) also returns its Jacobian
+(..., m, n), written beside the residual so the two cannot drift apart (the solver's exact
+Jacobians; ``test/test_jacobians.py`` checks them against finite differences).
 """
 from __future__ import annotations
 
@@ -14,45 +19,48 @@ import torch
 from torch import Tensor
 
 
-def gmof(squared_error: Tensor, sigma: float) -> Tensor:
-    """Geman-McClure penalty in SMPLify's scaling: ``sigma^2 * e^2 / (sigma^2 + e^2)``.
+def gmof_residuals(error: Tensor, weight: Tensor, sigma: float, d_error: Tensor | None = None):
+    """Geman-McClure penalty in SMPLify's scaling, as residuals: ``sum_i w_i sigma^2 rho(|e_i|)``
+    with ``rho(e) = e^2 / (sigma^2 + e^2)`` [paper eq. 4]: equal to ``w e^2`` for small errors,
+    saturating at ``w sigma^2``, so an outlier cannot pull the fit further than about sigma.
 
-    squared_error (...) -> (...). Equals ``e^2`` for small errors and saturates at ``sigma^2``,
-    so an outlier cannot pull the fit further than about sigma [paper eq. 4].
+    error (..., N, 2) reference px, weight (..., N) >= 0 -> (..., N, 2): ``r_i = a_i e_i`` with
+    ``a_i = sqrt(w_i) sigma / sqrt(q_i)``, ``q_i = sigma^2 + |e_i|^2``. Smooth at e = 0 (unlike
+    ``sqrt(rho)``), so Gauss-Newton sees the exact cost. With ``d_error`` (..., N, 2, n) also
+    the Jacobian (..., N, 2, n): ``dr = a (de - e (e . de) / q)``.
     """
-    s2 = sigma * sigma
-    return s2 * squared_error / (s2 + squared_error)
-
-
-def gmof_residuals(error: Tensor, weight: Tensor, sigma: float) -> Tensor:
-    """Residual form of ``sum_i w_i gmof(|e_i|^2)``.
-
-    error (..., N, 2) reference px, weight (..., N) >= 0 -> (..., N, 2) with
-    ``sum r^2 = sum_i w_i sigma^2 rho(|e_i|)``: ``r_i = sqrt(w_i) sigma e_i / sqrt(sigma^2 +
-    |e_i|^2)``. Smooth at e = 0 (unlike ``sqrt(rho)``), so Gauss-Newton sees the exact cost.
-    """
-    squared = (error * error).sum(-1, keepdim=True)                       # (...,N,1)
-    factor = sigma * torch.rsqrt(sigma * sigma + squared) * weight.clamp(min=0).sqrt().unsqueeze(-1)
-    return error * factor
+    squared = sigma * sigma + (error * error).sum(-1, keepdim=True)       # (...,N,1): q
+    factor = sigma * torch.rsqrt(squared) * weight.clamp(min=0).sqrt().unsqueeze(-1)
+    residuals = error * factor
+    if d_error is None:
+        return residuals
+    along = (error.unsqueeze(-1) * d_error).sum(-2, keepdim=True)        # (...,N,1,n)
+    jacobian = factor.unsqueeze(-1) * (d_error - error.unsqueeze(-1) * along / squared.unsqueeze(-1))
+    return residuals, jacobian
 
 
 def joint_residuals(projected_px: Tensor, target_px: Tensor, weight: Tensor, scale: float,
-                    sigma: float) -> Tensor:
+                    sigma: float, d_projected_px: Tensor | None = None):
     """E_B, the joint term [paper eq. 3, SMPLify]: ``sum_i w_i rho(|Pi(J M)_i - B_i|)``.
 
     projected_px (..., N, 2) model keypoints in the image, target_px (..., N, 2) detections,
-    weight (..., N) confidences (0 = ignore), scale: px -> reference px. -> (..., 2N).
+    weight (..., N) confidences (0 = ignore), scale: px -> reference px. -> (..., 2N), and with
+    ``d_projected_px`` (..., N, 2, n) also the Jacobian (..., 2N, n).
     """
     error = (projected_px - target_px) * scale
-    return gmof_residuals(error, weight, sigma).flatten(-2)
+    if d_projected_px is None:
+        return gmof_residuals(error, weight, sigma).flatten(-2)
+    residuals, jacobian = gmof_residuals(error, weight, sigma, scale * d_projected_px)
+    return residuals.flatten(-2), jacobian.flatten(-3, -2)
 
 
 def head_residuals(projected_px: Tensor, target_px: Tensor, confidence: Tensor, scale: float,
-                   sigma: float, head_weight: float) -> Tensor:
+                   sigma: float, head_weight: float, d_projected_px: Tensor | None = None):
     """E_H, the head term [paper eq. 5]: ``sum_j gamma_j rho(|Pi(M_j) - H_j|)`` over the five
     head points (nose, eyes, ears; mesh landmarks), ``gamma_j = head_weight * confidence_j``
     (higher when the point is clearly visible). Shapes as :func:`joint_residuals`."""
-    return joint_residuals(projected_px, target_px, head_weight * confidence, scale, sigma)
+    return joint_residuals(projected_px, target_px, head_weight * confidence, scale, sigma,
+                           d_projected_px)
 
 
 def orientation_energy(projected_px: Tensor, target_px: Tensor, weight: Tensor, scale: float
@@ -78,7 +86,7 @@ def temporal_residuals(params: Tensor, previous: Tensor, weights: Tensor) -> Ten
     """Temporal smoothness for tracking: ``sum_k (w_k (x_k - x_prev_k))^2``.
 
     params (..., D), previous (..., D) (the last frame's fit), weights (D,) residual weights
-    per parameter (0 = free) -> (..., D).
+    per parameter (0 = free) -> (..., D); its Jacobian is ``diag(weights)``.
     """
     return (params - previous) * weights
 
@@ -86,3 +94,51 @@ def temporal_residuals(params: Tensor, previous: Tensor, weights: Tensor) -> Ten
 def squared_norm(residuals: Tensor) -> Tensor:
     """(..., M) -> (...) energy of a residual vector."""
     return (residuals * residuals).sum(-1)
+
+
+class Energy:
+    """A sum of squares kept as named residual blocks (..., m), one per term, with their
+    Jacobians (..., m, n) when they were asked for: ``+`` adds terms, :meth:`residuals` is the
+    vector the least-squares solver minimises (:meth:`jacobian` its Jacobian), :meth:`terms`
+    the energy of each term and :meth:`total` their sum (the one place a total is computed)."""
+
+    #: the order of the blocks in the residual vector, whatever order the terms were added in
+    ORDER = ("joints", "torso", "head", "depth", "pose_prior", "range", "angle_prior",
+             "shape_prior", "interpenetration", "temporal")
+
+    def __init__(self, blocks: dict[str, Tensor] | None = None,
+                 jacobians: dict[str, Tensor] | None = None) -> None:
+        self.blocks = dict(blocks or {})
+        self.jacobians = dict(jacobians or {})
+
+    @classmethod
+    def term(cls, name: str, residuals, jacobian: Tensor | None = None) -> "Energy":
+        """One term from its residuals, or from a (residuals, jacobian) pair."""
+        if isinstance(residuals, tuple):
+            residuals, jacobian = residuals
+        return cls({name: residuals}, None if jacobian is None else {name: jacobian})
+
+    def __add__(self, other: "Energy") -> "Energy":
+        twice = self.blocks.keys() & other.blocks.keys()
+        if twice:
+            raise ValueError(f"term(s) {sorted(twice)} added twice")
+        return Energy({**self.blocks, **other.blocks}, {**self.jacobians, **other.jacobians})
+
+    def _ordered(self) -> list[str]:
+        return [name for name in self.ORDER if name in self.blocks]
+
+    def residuals(self) -> Tensor:
+        """(..., M) all blocks, concatenated in :data:`ORDER`."""
+        return torch.cat([self.blocks[name] for name in self._ordered()], dim=-1)
+
+    def jacobian(self) -> Tensor:
+        """(..., M, n) the Jacobian of :meth:`residuals`."""
+        return torch.cat([self.jacobians[name] for name in self._ordered()], dim=-2)
+
+    def terms(self) -> dict[str, Tensor]:
+        """name -> (...) energy of the term."""
+        return {name: squared_norm(self.blocks[name]) for name in self._ordered()}
+
+    def total(self) -> Tensor:
+        """(...) the energy: the sum of the terms."""
+        return sum(self.terms().values())

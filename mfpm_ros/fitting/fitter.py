@@ -25,13 +25,12 @@ from mfpm_ros.model.body_model import SMPL_JOINT_NAMES, BodyModel
 from mfpm_ros.model.forward import KeypointForward
 from mfpm_ros.model.keypoints import (END_POINTS, HEAD_POINTS, LAYOUTS, TORSO_POINTS, keypoint_mask,
                          keypoint_regressor, keypoint_rotation_joints)
+from mfpm_ros.geometry import Camera
 from . import energy as E
 from . import priors as Pr
 from . import stages as S
-from .camera import Camera
 from .config import FitConfig
-from .objective import (BETAS, NUM_PARAMS, ORIENT, POSE, TRANSL, FrameTargets, Objective,
-                        pose_index)
+from .objective import BETAS, NUM_PARAMS, ORIENT, POSE, TRANSL, FrameTargets, TermsAt, pose_index
 
 NUM_BETAS = 10
 HEAD_JOINTS = ("neck", "head")
@@ -104,6 +103,17 @@ class LayoutInfo:
     shoulder_width: float            # m, 3D, neutral pose
     hip_width: float
     torso_height: float              # mid-shoulders to mid-hips
+    _regressors: dict = field(default_factory=dict, repr=False)
+
+    def regressor_rows(self, rows: tuple[int, ...]) -> tuple[torch.Tensor, bool]:
+        """The regressor of keypoints ``rows`` and whether any of them uses a landmark: (k,
+        24+L) when one does, else (k, 24) (the joints alone). Cached per row set."""
+        if rows not in self._regressors:
+            regressor = self.regressor[list(rows)]
+            needs_landmarks = bool(regressor[:, 24:].abs().sum() > 0) if rows else False
+            self._regressors[rows] = (regressor if needs_landmarks else regressor[:, :24],
+                                      needs_landmarks)
+        return self._regressors[rows]
 
 
 def _model_as_float64(model: BodyModel, device) -> BodyModel:
@@ -353,67 +363,47 @@ class Fitter:
         angle = np.where(turn, np.pi, -2.0 * yaw)[alt]
         p = np.concatenate([p0, S.turned_about_vertical(p0[alt], info, angle)]) if alt.any() \
             else p0
-        own = torch.as_tensor(owner)
         all_targets = FrameTargets(torch.as_tensor(target[people]), torch.as_tensor(weight[people]))
-        targets = all_targets.select(own)
-        params = torch.as_tensor(p)
         timing = {"torso": 0.0, "orientation": 0.0, "body": 0.0, "head": 0.0}
         # stage 1 (timed from the closed-form start)
-        params, used = S.torso_stage(self, info, camera, targets,
-                                     params, torch.as_tensor(depth[owner]), cfg)
+        targets = all_targets.select(torch.as_tensor(owner))
+        params, used = S.torso_stage(self, info, camera, targets, torch.as_tensor(p),
+                                     torch.as_tensor(depth[owner]), cfg)
         timing["torso"] = (time.perf_counter() - t0) * 1e3
+        rows = S.Candidates(n, owner, params, targets, used)
+        pending_e_o = {b for b in range(n) if alt[b] and by_e_o[b]}
+        pending_total = {b for b in range(n) if alt[b] and not by_e_o[b]}
         # stage 3, with the MFPM orientation decision after `flip_test_after_steps` steps
         steps = len(cfg.pose_prior_weights)
         decide_at = min(max(cfg.flip_test_after_steps, 0), steps)
-        rows = {"params": params, "body": torch.zeros(len(owner), dtype=torch.long),
-                "torso": used, "damping": None}
-        alt_energy: list[tuple[str, float] | None] = [None] * n   # the rejected candidate's score
-        pending_e_o = {b for b in range(n) if alt[b] and by_e_o[b]}
-        pending_total = {b for b in range(n) if alt[b] and not by_e_o[b]}
-
-        def decide(persons: set, score: torch.Tensor, kind: str) -> None:
-            """Keep each of ``persons``' best-scoring row; undecided rows stay."""
-            nonlocal owner, targets
-            keep = S.choose_orientation(owner, score, n)
-            for b in persons:
-                other = [c for c in range(len(owner)) if owner[c] == b and c != keep[b]]
-                alt_energy[b] = (kind, float(score[other[0]]))
-            order = [keep[b] if b in persons else b for b in range(n)]
-            order += [c for c in range(n, len(owner)) if owner[c] not in persons]
-            index = torch.as_tensor(order)
-            for key, value in rows.items():
-                if value is not None:
-                    rows[key] = value[index]
-            owner = [owner[c] for c in order]
-            targets = targets.select(index)
-
         for step in range(steps + 1):
             if pending_e_o and decide_at == step:
                 t2 = time.perf_counter()
-                score = S.orientation_energy(self, info, camera, targets, rows["params"])
-                no_ends = targets.weight[:, info.end_rows_t].sum(-1) <= 0
+                score = S.orientation_energy(self, info, camera, rows.targets, rows.params)
+                no_ends = rows.targets.weight[:, info.end_rows_t].sum(-1) <= 0
                 if bool(no_ends.any()):
                     # no wrist or ankle seen: E_o cannot tell; the fit's E_B decides instead
-                    score = torch.where(no_ends, self._energy(info, camera, targets, rows["params"],
-                                                              min(step, steps - 1), "joints"), score)
-                decide(pending_e_o, score, "orientation_other")
+                    e_b = self._energy(info, camera, rows.targets, rows.params,
+                                       min(step, steps - 1)).terms()["joints"]
+                    score = torch.where(no_ends, e_b, score)
+                rows.decide(pending_e_o, score, "orientation_other")
                 pending_e_o = set()
                 timing["orientation"] += (time.perf_counter() - t2) * 1e3
             if step == steps:
                 break
             t2 = time.perf_counter()
-            rows["params"], used, rows["damping"] = S.body_step(
-                self, info, camera, targets, rows["params"], cfg, step, rows["damping"])
-            rows["body"] = rows["body"] + used
+            rows.params, used, rows.damping = S.body_step(
+                self, info, camera, rows.targets, rows.params, cfg, step, rows.damping)
+            rows.body_iterations = rows.body_iterations + used
             timing["body"] += (time.perf_counter() - t2) * 1e3
         if pending_total:
             # both signs / both orientations fully fitted: the lower total energy is kept
             t2 = time.perf_counter()
-            decide(pending_total, self._energy(info, camera, targets, rows["params"], steps - 1),
-                   "total_other")
+            total = self._energy(info, camera, rows.targets, rows.params, steps - 1).total()
+            rows.decide(pending_total, total, "total_other")
             timing["orientation"] += (time.perf_counter() - t2) * 1e3
-        params = rows["params"]
-        iters = {"torso": rows["torso"], "body": rows["body"]}
+        params, targets = rows.params, rows.targets
+        iters = {"torso": rows.torso_iterations, "body": rows.body_iterations}
         # stage 4
         if cfg.use_head_term and len(info.head_rows_t) and len(info.head_free):
             t2 = time.perf_counter()
@@ -421,16 +411,14 @@ class Fitter:
             timing["head"] = (time.perf_counter() - t2) * 1e3
         flipped = [bool(alt[b]) for b in range(n)]
         self._finish(people, params, targets, info, camera, results, with_vertices, timing,
-                     iters, extra={"orientation_candidates": flipped, "alt": alt_energy},
+                     iters, extra={"orientation_candidates": flipped, "alt": rows.rejected},
                      head=cfg.use_head_term)
 
-    def _energy(self, info, camera, targets, params, step: int, term: str | None = None):
-        """Energy (B,) of params (B,85) under annealing step ``step``'s terms: one term, or the
-        total when ``term`` is None."""
-        objective = Objective(self, info, camera, targets, params,
-                              torch.zeros(0, dtype=torch.long), S.body_terms(info, self.config, step))
-        energies = objective.energies(params[:, :0])
-        return energies[term] if term is not None else sum(energies.values())
+    def _energy(self, info, camera, targets, params, step: int) -> E.Energy:
+        """The stage-3 energy of annealing step ``step`` at params (B,85), per person."""
+        terms = TermsAt(self, info, camera, targets, params.unsqueeze(0))
+        energy = S.body_energy(terms, self.config, step)
+        return E.Energy({name: r[0] for name, r in energy.blocks.items()})
 
     # warm: final stage only
     def _fit_warm(self, ids, inits, info, camera, target, weight, results, with_vertices):
@@ -465,20 +453,18 @@ class Fitter:
         """Fill FitResults for people ``ids`` from their final params (B,85). Returns the
         relative reprojection error (mean px error / 2D torso height) per person."""
         cfg = self.config
-        terms = S.final_terms(info, cfg, head=head)
-        if temporal is not None:
-            terms.temporal_target = torch.as_tensor(np.stack([r.params() for r in temporal]))
-            terms.temporal_weights = S.temporal_weights(cfg)
         b = params
         out = self.forward(b[:, BETAS], b[:, ORIENT], b[:, POSE], b[:, TRANSL])   # shared below
-        none = torch.zeros(0, dtype=torch.long)
-        energies = Objective(self, info, camera, targets, params, none, terms).energies(
-            params[:, :0], out)
-        if not head and len(info.head_rows_t):
-            energies["head"] = Objective(
-                self, info, camera, targets, params, none,
-                S.Terms(head_rows=info.head_rows_t, head_weight=cfg.head_weight)
-            ).energies(params[:, :0], out)["head"]
+        terms = TermsAt(self, info, camera, targets, params.unsqueeze(0), fwd=out)
+        if temporal is None:
+            minimised = S.final_energy(terms, cfg, head=head)
+        else:
+            previous = torch.as_tensor(np.stack([r.params() for r in temporal]))
+            minimised = S.warm_energy(terms, cfg, previous, head=head)
+        energies = {name: e[0] for name, e in minimised.terms().items()}
+        total = minimised.total()[0]
+        if not head:           # reported, though not minimised
+            energies.update({name: e[0] for name, e in terms.E_H(cfg.head_weight).terms().items()})
         points = torch.cat([out.joints, out.landmarks], 1)
         layout_uv = camera.project(info.regressor @ points)                     # (B,K,2)
         ends = info.end_rows_t
@@ -503,8 +489,7 @@ class Fitter:
         p = params.numpy()
         for k, i in enumerate(ids):
             energy = {name: float(v[k]) for name, v in energies.items()}
-            energy["total"] = float(sum(v for n_, v in energy.items() if n_ != "orientation"
-                                        and (head or n_ != "head")))
+            energy["total"] = float(total[k])
             energy["mean_reproj_px"] = float(px_err[k])
             energy["joints_per_point"] = float(energies["joints"][k] / body_weight[k].clamp(min=1e-9))
             reference = None

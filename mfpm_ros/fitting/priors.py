@@ -37,11 +37,13 @@ ANGLE_PRIOR_INDEX = (52, 55, 9, 12)
 ANGLE_PRIOR_SIGN = (1.0, -1.0, -1.0, -1.0)
 
 
-def angle_prior_residuals(body_pose: Tensor, weight: float) -> Tensor:
-    """(..., 69) -> (..., 4): ``weight * exp(sign * theta)``; energy ``weight^2 sum exp(...)^2``."""
+def angle_prior_residuals(body_pose: Tensor, weight: float, derivative: bool = False):
+    """(..., 69) -> (..., 4): ``weight * exp(sign * theta)``; energy ``weight^2 sum exp(...)^2``.
+    ``derivative``: also d r_i / d theta at ANGLE_PRIOR_INDEX[i], (..., 4)."""
     index = torch.as_tensor(ANGLE_PRIOR_INDEX, device=body_pose.device)
     sign = body_pose.new_tensor(ANGLE_PRIOR_SIGN)
-    return weight * torch.exp(body_pose.index_select(-1, index) * sign)
+    residuals = weight * torch.exp(body_pose.index_select(-1, index) * sign)
+    return (residuals, residuals * sign) if derivative else residuals
 
 
 # --- built-in pose prior: anatomical ranges + neutral pull ------------------------------------
@@ -131,23 +133,34 @@ def neutral_pose_rad() -> np.ndarray:
     return np.radians(_per_joint_table(NEUTRAL_POSE_DEG, (0.0, 0.0, 0.0))).reshape(-1)
 
 
-def range_residuals(body_pose: Tensor, lo: Tensor, hi: Tensor, weight: float) -> Tensor:
+def range_residuals(body_pose: Tensor, lo: Tensor, hi: Tensor, weight: float,
+                    derivative: bool = False):
     """(..., 69) -> (..., 69): ``weight * (relu(theta - hi) + relu(lo - theta))`` (radians);
-    zero inside the range, so it never biases a plausible pose."""
-    return weight * (torch.relu(body_pose - hi) + torch.relu(lo - body_pose))
+    zero inside the range, so it never biases a plausible pose. ``derivative``: also the
+    diagonal of its Jacobian (..., 69)."""
+    residuals = weight * (torch.relu(body_pose - hi) + torch.relu(lo - body_pose))
+    if not derivative:
+        return residuals
+    return residuals, weight * ((body_pose > hi).to(body_pose.dtype) - (body_pose < lo).to(body_pose.dtype))
 
 
 def neutral_residuals(body_pose: Tensor, neutral: Tensor, weight: float, sigma_rad,
-                      robust: float = 0.0) -> Tensor:
+                      robust: float = 0.0, derivative: bool = False):
     """(..., 69) -> (..., 69): ``weight * sqrt(0.5) * (theta - neutral) / sigma`` -- the weak
     pull to a neutral pose, a single wide Gaussian in SMPLify's 0.5 * Mahalanobis form.
     sigma_rad: a float or (69,) per component. ``robust`` > 0 makes it a Geman-McClure pull in
     units of sigma (``u c / sqrt(c^2 + u^2)``): the same near neutral, but a pose far from
-    neutral (a deep squat) is not pulled back harder the further it is."""
+    neutral (a deep squat) is not pulled back harder the further it is. ``derivative``: also
+    the diagonal of its Jacobian (..., 69): ``k / sigma`` or, robust, ``k c^3 / (sigma (c^2 +
+    u^2)^(3/2))``."""
+    k = weight * math.sqrt(0.5)
     u = (body_pose - neutral) / sigma_rad
     if robust > 0:
-        u = u * (robust * torch.rsqrt(robust * robust + u * u))
-    return (weight * math.sqrt(0.5)) * u
+        shrink = robust * torch.rsqrt(robust * robust + u * u)
+        residuals = k * u * shrink
+        return (residuals, k * shrink ** 3 / sigma_rad) if derivative else residuals
+    residuals = k * u
+    return (residuals, (k / sigma_rad) * torch.ones_like(u)) if derivative else residuals
 
 
 # --- SMPLify's Gaussian mixture pose prior ----------------------------------------------------
@@ -223,18 +236,26 @@ def load_gmm(path: str | Path) -> GMMPrior:
     return GMMPrior(str(path), as_t(means), as_t(chol), as_t(const))
 
 
-def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float) -> Tensor:
+def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float, derivative: bool = False):
     """Max-mixture residuals of the best component k per sample (SMPLify's
     ``MaxMixtureCompleteWrapper``): body_pose (..., 69) -> (..., 70) =
     ``[weight sqrt(0.5) chol_k^T (theta - mu_k), weight sqrt(c_k)]``, so the energy is
-    ``weight^2 (0.5 Mahalanobis_k + c_k)`` with ``c_k >= 0`` (see :class:`GMMPrior`)."""
+    ``weight^2 (0.5 Mahalanobis_k + c_k)`` with ``c_k >= 0`` (see :class:`GMMPrior`).
+    ``derivative``: also the Jacobian (..., 70, 69) (the best component's, piecewise
+    constant)."""
     diff = body_pose.unsqueeze(-2) - gmm.means                              # (...,K,69)
     whitened = torch.einsum("...ki,kij->...kj", diff, gmm.chol)           # (...,K,69)
     energy = 0.5 * (whitened * whitened).sum(-1) + gmm.const              # (...,K)
     best = energy.argmin(-1, keepdim=True)                                 # (...,1)
     chosen = torch.take_along_dim(whitened, best.unsqueeze(-1), dim=-2).squeeze(-2)
     const = torch.take_along_dim(gmm.const.expand_as(energy), best, dim=-1)  # (...,1)
-    return weight * torch.cat([math.sqrt(0.5) * chosen, const.sqrt()], dim=-1)
+    residuals = weight * torch.cat([math.sqrt(0.5) * chosen, const.sqrt()], dim=-1)
+    if not derivative:
+        return residuals
+    chol = gmm.chol[best.squeeze(-1)]                                      # (...,69,69)
+    jacobian = torch.cat([(weight * math.sqrt(0.5)) * chol.transpose(-1, -2),
+                          chol.new_zeros(*chol.shape[:-2], 1, chol.shape[-1])], dim=-2)
+    return residuals, jacobian
 
 
 # --- shape prior ------------------------------------------------------------------------------
@@ -401,21 +422,38 @@ def build_spheres(model: BodyModel) -> SphereSet:
                      tuple(part_of))
 
 
-def interpenetration_residuals(joints: Tensor, betas: Tensor, spheres: SphereSet, weight: float
-                               ) -> Tensor:
+def interpenetration_residuals(joints: Tensor, betas: Tensor, spheres: SphereSet, weight: float,
+                               d_joints: Tensor | None = None, d_betas: Tensor | None = None):
     """E_sp: joints (..., 24, 3) posed, betas (..., NB) -> (..., P) = ``weight * relu(r_i + r_j -
     |c_i - c_j|)`` (metres of overlap) over the sphere pairs.
 
     Distances come from the Gram matrix of the S centres (one batched matmul) rather than from
     P gathered differences: the solver evaluates thousands of rows at once, and the (rows, P, 3)
-    difference tensor cost more than everything else in an iteration [measured]."""
+    difference tensor cost more than everything else in an iteration [measured].
+
+    With ``d_joints`` (..., 24, 3, n) and ``d_betas`` (NB, n) (the derivatives of the joints and
+    betas by n parameters) also the Jacobian (..., P, n): ``weight (d reach - u . (dc_i -
+    dc_j))`` on overlapping pairs, u the unit vector between the centres."""
     lead = joints.shape[:-2]
     flat = joints.reshape(-1, joints.shape[-2], 3)                          # (N,24,3)
-    centres = torch.einsum("sj,njc->nsc", spheres.interp, flat)             # (N,S,3)
+    centres = spheres.interp @ flat                                         # (N,S,3)
     squared = (centres * centres).sum(-1)                                   # (N,S)
     gram = (centres @ centres.transpose(1, 2)).flatten(1)                   # (N,S*S)
     d2 = squared @ spheres.pair_sum - 2.0 * gram.index_select(1, spheres.pair_index)
     distance = torch.sqrt(d2.clamp(min=1e-12))                              # (N,P)
     radius = spheres.radius0 + betas.reshape(-1, betas.shape[-1]) @ spheres.radius_dirs.T
     reach = radius.clamp(min=0.005) @ spheres.pair_sum                      # (N,P) r_i + r_j
-    return (weight * torch.relu(reach - distance)).view(*lead, -1)
+    residuals = (weight * torch.relu(reach - distance)).view(*lead, -1)
+    if d_joints is None:
+        return residuals
+    n = d_joints.shape[-1]
+    d_centres = (spheres.interp @ d_joints.reshape(-1, 24, 3 * n)).view(-1, len(spheres.part_of), 3, n)
+    first, second = spheres.pairs[:, 0], spheres.pairs[:, 1]
+    between = centres[:, first] - centres[:, second]                        # (N,P,3)
+    d_between = d_centres[:, first] - d_centres[:, second]                  # (N,P,3,n)
+    d_distance = (between.unsqueeze(-1) * d_between).sum(-2) / distance.unsqueeze(-1)
+    grows = (radius > 0.005).to(radius.dtype)                               # (N,S): not clamped
+    d_radius = grows.unsqueeze(-1) * (spheres.radius_dirs @ d_betas)        # (N,S,n)
+    d_reach = d_radius[:, first] + d_radius[:, second]
+    active = (reach > distance).to(radius.dtype).unsqueeze(-1)
+    return residuals, (weight * active * (d_reach - d_distance)).view(*lead, -1, n)

@@ -24,6 +24,7 @@ import torch
 from torch import Tensor
 
 ResidualFn = Callable[[Tensor, "Tensor | None"], Tensor]
+JacobianFn = Callable[[Tensor, "Tensor | None"], "tuple[Tensor, Tensor]"]
 
 FD_STEP = 1e-6            # relative forward-difference step (float64)
 MAX_DAMPING = 1e10        # a person whose damping passes this is stuck: stop it
@@ -31,8 +32,8 @@ MIN_DAMPING = 1e-6
 REJECT_FACTOR = 4.0
 
 
-def _residuals_and_jacobian(fun: ResidualFn, x: Tensor, idx: Tensor | None
-                            ) -> tuple[Tensor, Tensor]:
+def finite_difference_jacobian(fun: ResidualFn, x: Tensor, idx: Tensor | None
+                               ) -> tuple[Tensor, Tensor]:
     """x (Ba,n) -> r (Ba,M), J (Ba,M,n) by forward differences in one batched call."""
     n = x.shape[1]
     step = FD_STEP * x.abs().clamp(min=1.0)                                  # (Ba,n)
@@ -48,8 +49,12 @@ def _residuals_and_jacobian(fun: ResidualFn, x: Tensor, idx: Tensor | None
 def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
                         damping: float | Tensor = 1e-3, rel_tol: float = 1e-5,
                         max_step: Tensor | None = None, lower: Tensor | None = None,
-                        upper: Tensor | None = None, return_damping: bool = False):
+                        upper: Tensor | None = None, return_damping: bool = False,
+                        jacobian: JacobianFn | None = None):
     """Minimise ``|fun(x)|^2`` per person. x0 (B,n) float64.
+
+    ``jacobian(x (Ba,n), idx) -> (r (Ba,M), J (Ba,M,n))``: the residuals and their exact
+    Jacobian; None takes forward differences of ``fun`` (:func:`finite_difference_jacobian`).
 
     ``damping``: Marquardt's lambda (scalar or (B,) per person, e.g. carried over from the
     previous annealing step). ``max_step`` (n,): largest change of each parameter per step; a
@@ -62,6 +67,8 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
     Returns (x (B,n), cost (B,), iterations used (B,) long[, damping (B,)]). Non-finite trial
     points are rejected like uphill ones, so a NaN never enters the state.
     """
+    linearise = jacobian if jacobian is not None else \
+        (lambda x_, idx_: finite_difference_jacobian(fun, x_, idx_))
     x = x0.clone()
     batch, n = x.shape
     lo = None if lower is None else lower.to(x.dtype).view(1, -1)
@@ -75,7 +82,7 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
         r = fun(x.unsqueeze(0), None)[0]
         out = (x, (r * r).sum(-1), used)
         return (*out, mu) if return_damping else out
-    r, jac = _residuals_and_jacobian(fun, x, None)
+    r, jac = linearise(x, None)
     cost = (r * r).sum(-1)
     bad = ~torch.isfinite(cost) | ~torch.isfinite(jac).all(-1).all(-1)
     cost = torch.where(bad, torch.full_like(cost, float("inf")), cost)
@@ -114,7 +121,7 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
             r_try = fun(x_try.unsqueeze(0), sel)[0]
             jac_try = ja
         else:
-            r_try, jac_try = _residuals_and_jacobian(fun, x_try, sel)
+            r_try, jac_try = linearise(x_try, sel)
         cost_try = (r_try * r_try).sum(-1)
         old = cost[idx]
         ok = torch.isfinite(cost_try) & (cost_try < old) & torch.isfinite(jac_try).all(-1).all(-1)

@@ -1,14 +1,19 @@
-"""The four MFPM stages (paper section 3.2) and the warm-start stage used when tracking.
+"""The four MFPM stages (paper section 3.2), the warm-start stage used when tracking, and the
+energy each of them minimises.
+
+The energies (first section): ``E = E_o + E_B + E_H + lambda E_p``, one small function per
+stage (:func:`torso_energy`, :func:`body_energy`, :func:`head_energy`, :func:`final_energy`,
+:func:`warm_energy`, with :func:`prior_energy` for ``lambda E_p``), each a sum of the terms of
+``objective.TermsAt`` with the weights of the config.
 
 1. :func:`torso_init` + :func:`torso_stage`: depth from the torso's size, orientation in closed
    form from the torso's 2D shape, then global orientation and translation fitted on the four
    torso joints.
-2. :func:`turned_about_vertical`, :func:`orientation_energy`, :func:`choose_orientation`: for
-   a side-on body (``TorsoInit.side_on``: shoulder and hip widths small against the torso
-   height) the body turned 180 degrees about its own vertical axis is fitted alongside (the
-   two share the batch); the candidate with the lower E_o (wrists, ankles) is kept. The
-   orchestration (which people get a second candidate, when it is decided) is in
-   ``Fitter._fit_cold``.
+2. :func:`turned_about_vertical`, :func:`orientation_energy`, :class:`Candidates`: for a
+   side-on body (``TorsoInit.side_on``: shoulder and hip widths small against the torso height)
+   the body turned 180 degrees about its own vertical axis is fitted alongside (the two share
+   the batch); the candidate with the lower E_o (wrists, ankles) is kept. When each decision is
+   taken is ``Fitter._fit_cold``'s.
 3. :func:`body_step` (one per annealing step): E_B + lambda E_p with SMPLify's weights.
 4. :func:`head_stage`: E_H over the five head points, moving the neck and head joints, then
    a short refinement of the whole body with E_B + E_H.
@@ -24,12 +29,70 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from mfpm_ros.geometry import Camera
+from mfpm_ros.geometry.rotations import about_axis, axis_angle_to_matrix, matrix_to_axis_angle
 from . import energy as E
-from .camera import UPRIGHT_FACING_CAMERA, Camera, depth_from_torso
+from .camera import UPRIGHT_FACING_CAMERA, depth_from_torso
 from .config import FitConfig
-from .objective import NUM_PARAMS, ORIENT, POSE, TRANSL, FrameTargets, Objective, Terms
-from .rotations import aa_to_matrix, matrix_to_aa, rot_y, rot_z
+from .energy import Energy
+from .objective import NUM_PARAMS, ORIENT, POSE, TRANSL, FrameTargets, Objective, TermsAt
 from .solver import gradient_solve, levenberg_marquardt
+
+
+# --- the energy of each stage ---------------------------------------------------------------
+# E = E_o + E_B + E_H + lambda E_p [paper eq. 1], E_p = l_a E_a + l_theta E_theta + l_sp E_sp +
+# l_beta E_beta [eq. 6]; E_o only compares the two candidate orientations of stage 2
+# (stage-2 code below), the rest is minimised stage by stage with SMPLify's annealed weights.
+# ``t`` holds the terms at the parameters being evaluated (objective.TermsAt).
+
+def prior_energy(t: TermsAt, config: FitConfig, step: int) -> Energy:
+    """lambda E_p at annealing step ``step``: SMPLify's pose prior weight w of the step, the
+    angle prior at 0.317 w, its shape prior weight, a constant interpenetration weight (and the
+    range penalty, which LM replaces by box bounds)."""
+    w = config.pose_prior_weights[step]
+    l_sp = config.interpenetration_weight if config.use_interpenetration else 0.0
+    return (t.E_theta(w) + t.E_range(config.range_weight) + t.E_a(config.angle_prior_factor * w)
+            + t.E_beta(config.shape_prior_weights[step]) + t.E_sp(l_sp))
+
+
+def torso_energy(t: TermsAt, config: FitConfig, depth: Tensor) -> Energy:
+    """Stage 1: E_B on the four torso points + a weak pull of the depth towards the
+    similar-triangles estimate ``depth`` (B,) (SMPLify's camera init)."""
+    return t.E_torso() + t.E_depth(depth, config.torso_depth_weight)
+
+
+def body_energy(t: TermsAt, config: FitConfig, step: int) -> Energy:
+    """Stage 3, annealing step ``step``: E_B + lambda E_p."""
+    return t.E_B() + prior_energy(t, config, step)
+
+
+def head_energy(t: TermsAt, config: FitConfig) -> Energy:
+    """Stage 4 (neck and head only): E_H + the final pose prior (and ranges)."""
+    w = config.pose_prior_weights[-1]
+    return t.E_H(config.head_weight) + t.E_theta(w) + t.E_range(config.range_weight)
+
+
+def final_energy(t: TermsAt, config: FitConfig, *, head: bool) -> Energy:
+    """The last stage: E_B (+ E_H) + lambda E_p with the final annealing weights; also the
+    energy a result reports."""
+    e_h = t.E_H(config.head_weight) if head else Energy()
+    return t.E_B() + e_h + prior_energy(t, config, len(config.pose_prior_weights) - 1)
+
+
+def warm_energy(t: TermsAt, config: FitConfig, previous: Tensor, *, head: bool) -> Energy:
+    """Tracking: the final energy + smoothness towards the previous frame's fit ``previous``
+    (B, 85)."""
+    return final_energy(t, config, head=head) + t.E_temporal(previous, temporal_weights(config))
+
+
+def temporal_weights(config: FitConfig, dtype=torch.float64) -> Tensor:
+    """(85,) residual weights of the temporal term per parameter."""
+    w = torch.zeros(NUM_PARAMS, dtype=dtype)
+    w[:10] = config.temporal_shape_weight
+    w[ORIENT] = config.temporal_pose_weight
+    w[POSE] = config.temporal_pose_weight
+    w[TRANSL] = config.temporal_transl_weight
+    return w
 
 
 def solve(objective: Objective, x0: Tensor, iterations: int, config: FitConfig,
@@ -42,9 +105,10 @@ def solve(objective: Objective, x0: Tensor, iterations: int, config: FitConfig,
         start = config.lm_initial_damping if damping is None else \
             damping.clamp(min=config.lm_initial_damping)
         lower, upper = objective.bounds()
+        exact = objective.jacobian if config.jacobian == "exact" else None
         return levenberg_marquardt(objective, x0, iterations, damping=start,
                                    rel_tol=config.lm_rel_tol, max_step=objective.max_step(config),
-                                   lower=lower, upper=upper, return_damping=True)
+                                   lower=lower, upper=upper, return_damping=True, jacobian=exact)
     budget = iterations * (config.lbfgs_iterations_factor if config.optimizer == "lbfgs" else 10)
     x, cost, used = gradient_solve(objective, x0, budget, method=config.optimizer, lr=config.adam_lr)
     return x, cost, used, torch.full_like(cost, config.lm_initial_damping)
@@ -126,13 +190,13 @@ def torso_init(info, target: np.ndarray, weight: np.ndarray, camera: Camera, con
         cos_yaw = float(np.clip(num / (h2 * den / h3), -1.0, 1.0)) if den > 0 else 1.0
         yaw = math.acos(cos_yaw)
         side[b] = bool(ratios) and all(r < config.side_on_ratio for r in ratios)
-        rotation = rot_z(roll) @ UPRIGHT_FACING_CAMERA @ rot_y(yaw)
+        rotation = about_axis("z", roll) @ UPRIGHT_FACING_CAMERA @ about_axis("y", yaw)
         z = float(depth_from_torso(h2, h3, camera.focal))
         centre2 = 0.5 * (mid_sh + mid_hip)
         goal = np.array([(centre2[0] - camera.cx) / camera.fx * z,
                          (centre2[1] - camera.cy) / camera.fy * z, z])
         transl = goal - (rotation @ (centre3 - root) + root)
-        params[b, ORIENT] = matrix_to_aa(rotation)
+        params[b, ORIENT] = matrix_to_axis_angle(rotation)
         params[b, POSE] = neutral_pose
         params[b, TRANSL] = transl
         depth[b] = z
@@ -149,10 +213,10 @@ def turned_about_vertical(params: np.ndarray, info, angle) -> np.ndarray:
     frame). pi is the paper's flip; -2 yaw mirrors the closed-form yaw. (B,85) -> (B,85)."""
     out = params.copy()
     angle = np.broadcast_to(np.asarray(angle, dtype=np.float64), (len(params),))
-    rotation = aa_to_matrix(params[:, ORIENT])                               # (B,3,3)
-    turned = rotation @ np.stack([rot_y(a) for a in angle]) if len(params) else rotation
+    rotation = axis_angle_to_matrix(params[:, ORIENT])                       # (B,3,3)
+    turned = rotation @ about_axis("y", angle)
     offset = info.rest_torso_centre - info.rest_root
-    out[:, ORIENT] = matrix_to_aa(turned)
+    out[:, ORIENT] = matrix_to_axis_angle(turned)
     out[:, TRANSL] = params[:, TRANSL] + rotation @ offset - turned @ offset
     return out
 
@@ -164,9 +228,8 @@ def torso_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, dep
     free = torch.arange(ORIENT.start, ORIENT.stop).tolist() + \
         torch.arange(TRANSL.start, TRANSL.stop).tolist()
     free = torch.as_tensor(free)
-    terms = Terms(torso_rows=info.torso_rows_t, depth_target=depth,
-                  depth_weight=config.torso_depth_weight)
-    objective = Objective(fitter, info, camera, targets, params, free, terms)
+    objective = Objective(fitter, info, camera, targets, params, free,
+                          lambda t: torso_energy(t, config, depth))
     x, _, used, _ = solve(objective, params[:, free], config.torso_iterations, config)
     out = params.clone()
     out[:, free] = x
@@ -175,23 +238,13 @@ def torso_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, dep
 
 # --- stage 3 ----------------------------------------------------------------------------------
 
-def body_terms(info, config: FitConfig, step: int) -> Terms:
-    """Terms of annealing step ``step`` of stage 3 (SMPLify's weights for that step)."""
-    w = config.pose_prior_weights[step]
-    return Terms(body_rows=info.body_rows_t, pose_weight=w,
-                 angle_weight=config.angle_prior_factor * w, range_weight=config.range_weight,
-                 shape_weight=config.shape_prior_weights[step],
-                 interpenetration_weight=(config.interpenetration_weight
-                                          if config.use_interpenetration else 0.0))
-
-
 def body_step(fitter, info, camera, targets: FrameTargets, params: Tensor, config: FitConfig,
               step: int, damping: Tensor | None = None):
     """One annealing step of stage 3 over shape, orientation, translation and the body joints
     the layout's keypoints can see (neck and head wait for stage 4)."""
     free = info.body_free
     objective = Objective(fitter, info, camera, targets, params, free,
-                          body_terms(info, config, step))
+                          lambda t: body_energy(t, config, step))
     x, _, used, damping = solve(objective, params[:, free], config.body_iterations[step], config,
                                 damping)
     out = params.clone()
@@ -224,17 +277,51 @@ def choose_orientation(owner: list[int], score: Tensor, n_people: int) -> list[i
     return best
 
 
+class Candidates:
+    """The rows of a cold fit's batch through stages 1-3: one per person, then a second
+    orientation for some of them (``owner[c]`` is the person of row c, the first n rows are the
+    n people's plain orientations, in order). :meth:`decide` keeps one row per decided person;
+    every per-row quantity follows."""
+
+    def __init__(self, n: int, owner: list[int], params: Tensor, targets: FrameTargets,
+                 torso_iterations: Tensor) -> None:
+        self.n = n
+        self.owner = list(owner)
+        self.params = params                          # (rows, 85)
+        self.targets = targets
+        self.torso_iterations = torso_iterations      # (rows,)
+        self.body_iterations = torch.zeros(len(owner), dtype=torch.long)
+        self.damping: Tensor | None = None            # LM's, carried through the annealing
+        # per person, the rejected candidate's score: (kind, value) once decided
+        self.rejected: list[tuple[str, float] | None] = [None] * n
+
+    def decide(self, persons: set[int], score: Tensor, kind: str) -> None:
+        """Keep the best-scoring row (``score`` (rows,), lower is better) of each of
+        ``persons``; the rows of undecided people stay."""
+        keep = choose_orientation(self.owner, score, self.n)
+        for b in persons:
+            other = [c for c, o in enumerate(self.owner) if o == b and c != keep[b]]
+            self.rejected[b] = (kind, float(score[other[0]]))
+        order = [keep[b] if b in persons else b for b in range(self.n)]
+        order += [c for c in range(self.n, len(self.owner)) if self.owner[c] not in persons]
+        index = torch.as_tensor(order)
+        self.params = self.params[index]
+        self.torso_iterations = self.torso_iterations[index]
+        self.body_iterations = self.body_iterations[index]
+        if self.damping is not None:
+            self.damping = self.damping[index]
+        self.targets = self.targets.select(index)
+        self.owner = [self.owner[c] for c in order]
+
+
 # --- stage 4 ----------------------------------------------------------------------------------
 
 def head_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, config: FitConfig):
     """Stage 4: E_H over the head points, moving the neck and head joints only (the final pose
     prior weight keeps them near neutral, the ranges bound them), then
     ``config.head_refine_iterations`` of everything with E_B + E_H + the final priors."""
-    last = len(config.pose_prior_weights) - 1
-    w = config.pose_prior_weights[last]
-    terms = Terms(head_rows=info.head_rows_t, head_weight=config.head_weight, pose_weight=w,
-                  range_weight=config.range_weight)
-    objective = Objective(fitter, info, camera, targets, params, info.head_free, terms)
+    objective = Objective(fitter, info, camera, targets, params, info.head_free,
+                          lambda t: head_energy(t, config))
     x, _, used, _ = solve(objective, params[:, info.head_free], config.head_iterations, config)
     out = params.clone()
     out[:, info.head_free] = x
@@ -244,7 +331,7 @@ def head_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, conf
         # error of the whole body, not just of the head)
         free = torch.unique(torch.cat([info.body_free, info.head_free]))
         objective = Objective(fitter, info, camera, targets, out, free,
-                              final_terms(info, config, head=True))
+                              lambda t: final_energy(t, config, head=True))
         x, _, more, _ = solve(objective, out[:, free], config.head_refine_iterations, config)
         out[:, free] = x
         used = used + more
@@ -253,34 +340,14 @@ def head_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, conf
 
 # --- warm start -------------------------------------------------------------------------------
 
-def final_terms(info, config: FitConfig, *, head: bool) -> Terms:
-    """The last stage's terms: E_B (+ E_H) with the final annealing weights."""
-    terms = body_terms(info, config, len(config.pose_prior_weights) - 1)
-    if head and len(info.head_rows_t):
-        terms.head_rows = info.head_rows_t
-        terms.head_weight = config.head_weight
-    return terms
-
-
-def temporal_weights(config: FitConfig, dtype=torch.float64) -> Tensor:
-    """(85,) residual weights of the temporal term per parameter."""
-    w = torch.zeros(NUM_PARAMS, dtype=dtype)
-    w[:10] = config.temporal_shape_weight
-    w[ORIENT] = config.temporal_pose_weight
-    w[POSE] = config.temporal_pose_weight
-    w[TRANSL] = config.temporal_transl_weight
-    return w
-
-
 def warm_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, config: FitConfig):
     """Tracking: only the final stage (body + head, final weights) from the previous frame's
     fit, a few iterations, plus temporal smoothness towards that fit."""
     head = config.use_head_term and len(info.head_rows_t) > 0
     free = torch.unique(torch.cat([info.body_free, info.head_free])) if head else info.body_free
-    terms = final_terms(info, config, head=head)
-    terms.temporal_target = params.clone()
-    terms.temporal_weights = temporal_weights(config)
-    objective = Objective(fitter, info, camera, targets, params, free, terms)
+    previous = params.clone()
+    objective = Objective(fitter, info, camera, targets, params, free,
+                          lambda t: warm_energy(t, config, previous, head=head))
     x, _, used, _ = solve(objective, params[:, free], config.warm_iterations, config)
     out = params.clone()
     out[:, free] = x

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mfpm_ros.model.keypoints import LAYOUTS, TORSO_POINTS
-from .camera import Camera
+from mfpm_ros.geometry import Camera
 from .config import TrackerConfig
 from .fitter import FitResult, Fitter
 

@@ -36,8 +36,8 @@ from torch import Tensor
 
 from .body_model import NUM_JOINTS, BodyModel
 
-__all__ = ["ForwardOutput", "KeypointForward", "axis_angle_to_matrix", "kinematic_levels",
-           "benchmark"]
+__all__ = ["ForwardOutput", "KeypointForward", "axis_angle_to_matrix", "left_jacobian",
+           "kinematic_levels", "benchmark"]
 
 
 class ForwardOutput(NamedTuple):
@@ -73,6 +73,22 @@ def axis_angle_to_matrix(axis_angle: Tensor, skew_basis: Tensor | None = None) -
     rotation = torch.addcmul(eye, sin_term, skew)
     return torch.addcmul(rotation, half.square(), torch.bmm(skew, skew), value=0.5).view(
         *lead, 3, 3)
+
+
+def left_jacobian(axis_angle: Tensor, skew_basis: Tensor | None = None) -> Tensor:
+    """The left Jacobian of SO(3): (N,3) axis-angle -> (N,3,3) ``J_l`` with ``d exp(theta) =
+    skew(J_l d theta) exp(theta)``: ``J_l = I + (1 - cos t)/t^2 K + (t - sin t)/t^3 K^2``,
+    K = skew(theta). Both coefficients are finite at t = 0 (a series below 1e-3 rad)."""
+    if skew_basis is None:
+        skew_basis = torch.as_tensor(_SKEW_BASIS, dtype=axis_angle.dtype, device=axis_angle.device)
+    angle = torch.linalg.vector_norm(axis_angle, dim=-1).view(-1, 1, 1)
+    skew = (axis_angle @ skew_basis).view(-1, 3, 3)
+    first = 0.5 * torch.sinc(angle / (2.0 * math.pi)).square()             # (1 - cos t)/t^2
+    safe = angle.clamp(min=1e-3)
+    second = torch.where(angle < 1e-3, 1.0 / 6.0 - angle.square() / 120.0,
+                         (safe - torch.sin(safe)) / safe ** 3)
+    eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device)
+    return torch.addcmul(torch.addcmul(eye, first, skew), second, torch.bmm(skew, skew))
 
 
 def kinematic_levels(parents: Sequence[int]) -> tuple[list[int], list[tuple[int, int, list[int]]]]:
@@ -147,6 +163,17 @@ class KeypointForward(torch.nn.Module):
         order_t = torch.as_tensor(order, dtype=torch.long, device=device)
         self.register_buffer("_order", order_t, persistent=False)
         self.register_buffer("_inverse_order", torch.argsort(order_t), persistent=False)
+        # for the Jacobian (joint order): each joint's parent, the root's pointing at an extra
+        # identity slot 24; below[k, j] = 1 when joint k is j or below it in the tree
+        self.register_buffer("_parent_slot", torch.as_tensor(
+            [NUM_JOINTS] + parents[1:], dtype=torch.long, device=device), persistent=False)
+        below = torch.zeros(NUM_JOINTS, NUM_JOINTS, dtype=torch.float64)
+        for joint in range(NUM_JOINTS):
+            k = joint
+            while k >= 0:
+                below[joint, k] = 1.0
+                k = parents[k]
+        buffer("_below", below)
 
         # --- shape -> rest joints and bone offsets, both linear in beta (float64 precompute),
         # chain order, laid out (2, 24, 3) = [rest joints; offsets]: offset = J - J_parent, the
@@ -166,6 +193,8 @@ class KeypointForward(torch.nn.Module):
         # joint-major like the chain
         buffer("_shape_template", shape_template.reshape(-1, 1))
         buffer("_shape_dirs", shape_dirs.reshape(self.num_betas, -1).T.contiguous())
+        # d (bone offset) / d beta per joint, joint order (the root's is its position): (24,3,NB)
+        buffer("_bone_dirs", shape_dirs[:, 1].permute(1, 2, 0)[torch.argsort(torch.as_tensor(order))])
         buffer("_skew_basis", _SKEW_BASIS)
         buffer("_bottom_row", torch.tensor([0.0, 0.0, 0.0, 1.0]).view(1, 1, 4))
 
@@ -175,6 +204,17 @@ class KeypointForward(torch.nn.Module):
                                                   joints_dirs)
             buffer("_landmark_template", template)   # (L*24*4,)
             buffer("_landmark_dirs", linear)         # (NB[+207], L*24*4)
+            # for the Jacobian: the landmarks' coupling c (L,24) to each joint's position in
+            # joint order, the same summed over each joint and the joints below it, and the
+            # beta and pose-feature parts of h laid out for one matmul each
+            joint_of_chain = torch.argsort(torch.as_tensor(order))
+            coupling = template.view(len(names), NUM_JOINTS, 4)[:, joint_of_chain, 3]
+            buffer("_landmark_coupling", coupling)
+            buffer("_landmark_coupling_below", coupling @ below)
+            nb = self.num_betas
+            buffer("_landmark_shape_dirs", linear[:nb].reshape(nb * len(names), NUM_JOINTS * 4))
+            if self._has_posedirs:
+                buffer("_landmark_pose_dirs", linear[nb:].reshape(NUM_JOINTS - 1, 9, -1))
 
     @staticmethod
     def _landmark_map(model: BodyModel, names: Sequence[str], order: list[int],
@@ -221,9 +261,10 @@ class KeypointForward(torch.nn.Module):
     # --- the forward ------------------------------------------------------------------------
 
     def _pose(self, betas: Tensor, global_orient: Tensor, body_pose: Tensor):
-        """Shared by forward() and vertices(). Returns the world transforms (24, B, 3, 4) in
-        chain order, the rest joints (24, B, 3) in chain order and the (B, NB[+207])
-        coefficients [beta; pose feature] of the linear vertex terms."""
+        """Shared by forward(), vertices() and jacobian(). Returns the world transforms (24, B,
+        3, 4) in chain order, the rest joints (24, B, 3) in chain order, the (B, NB[+207])
+        coefficients [beta; pose feature] of the linear vertex terms, and the local rotations
+        (24*B, 3, 3) and axis-angles (24*B, 3) in chain order."""
         batch = body_pose.shape[0]
         if (body_pose.shape[1:] != (3 * (NUM_JOINTS - 1),) or global_orient.shape != (batch, 3)
                 or betas.ndim != 2 or betas.shape[1] != self.num_betas
@@ -262,13 +303,19 @@ class KeypointForward(torch.nn.Module):
             # smplx's pose feature: (R_j - I) of joints 1..23 in joint order, flattened
             pose_feature = (local_rot[1:] - eye).transpose(0, 1).reshape(batch, -1)
             coefficients = torch.cat([betas, pose_feature], dim=1)
-        return world, rest_joints.permute(0, 2, 1), coefficients
+        return world, rest_joints.permute(0, 2, 1), coefficients, rotations, chain_pose.reshape(-1, 3)
 
     def forward(self, betas: Tensor, global_orient: Tensor, body_pose: Tensor,
                 transl: Tensor) -> ForwardOutput:
         """betas (B,NB) or (1,NB), global_orient (B,3), body_pose (B,69), transl (B,3)."""
-        batch = body_pose.shape[0]
-        world, _, coefficients = self._pose(betas, global_orient, body_pose)   # (24,B,3,4)
+        world, _, coefficients, _, _ = self._pose(betas, global_orient, body_pose)  # (24,B,3,4)
+        return self._outputs(world, coefficients, transl)[0]
+
+    def _outputs(self, world: Tensor, coefficients: Tensor, transl: Tensor
+                 ) -> tuple[ForwardOutput, Tensor | None]:
+        """The forward's outputs from _pose's world transforms and coefficients, and the
+        landmarks' h (B, L, 24*4) (None without landmarks)."""
+        batch = world.shape[1]
         by_joint = world if self._identity_order else world[self._inverse_order]
         by_joint = by_joint.transpose(0, 1)                                    # (B,24,3,4)
         rotations = by_joint[..., :3]
@@ -280,8 +327,72 @@ class KeypointForward(torch.nn.Module):
             world_flat = world.permute(1, 0, 3, 2).reshape(batch, NUM_JOINTS * 4, 3)
             landmarks = torch.baddbmm(transl.unsqueeze(1), h, world_flat)     # (B,L,3)
         else:
-            landmarks = joints.new_zeros(batch, 0, 3)
-        return ForwardOutput(joints, landmarks, rotations)
+            h, landmarks = None, joints.new_zeros(batch, 0, 3)
+        return ForwardOutput(joints, landmarks, rotations), h
+
+    def jacobian(self, betas: Tensor, global_orient: Tensor, body_pose: Tensor, transl: Tensor
+                 ) -> tuple[ForwardOutput, Tensor, Tensor]:
+        """The forward and its exact Jacobian with respect to the parameter vector
+        ``[betas (NB) | global_orient (3) | body_pose (69) | transl (3)]`` (P = NB + 75
+        columns): joints (B, 24, 3, P) and landmarks (B, L, 3, P).
+
+        Closed form, no autograd. A joint's axis-angle theta_j turns everything below it about
+        the joint: with W the parent's world rotation and J_l the left Jacobian of SO(3), the
+        world axis of component c is ``w_jc = W J_l(theta_j) e_c`` and a point x below j moves by
+        ``w_jc x (x - p_j)``. A landmark ``l = sum_m (W_m a_m + c_m p_m)`` (module docstring)
+        moves by ``w_jc x (Q_j - C_j p_j)``, Q_j and C_j its parts summed over j and the joints
+        below it, plus, with pose correctives, ``sum_m [W_m | p_m] dh_m`` through the pose
+        feature ``R_j - I``. Shape moves the bone offsets (each turned by its parent's world
+        rotation) and the landmark blend; transl moves everything by itself.
+        """
+        batch = body_pose.shape[0]
+        if betas.shape[0] != batch:
+            betas = betas.expand(batch, -1)
+        world, _, coefficients, local, _ = self._pose(betas, global_orient, body_pose)
+        out, h = self._outputs(world, coefficients, transl)
+        eye = torch.eye(3, dtype=world.dtype, device=world.device)
+        nb, joints = self.num_betas, NUM_JOINTS
+        rotation = out.rotations                                            # (B,24,3,3)
+        position = out.joints - transl.unsqueeze(1)                         # (B,24,3)
+        parent = torch.cat([rotation, eye.expand(batch, 1, 3, 3)], 1).index_select(1, self._parent_slot)
+        pose = torch.cat([global_orient, body_pose], dim=1).view(-1, 3)
+        left = left_jacobian(pose, self._skew_basis).view(batch, joints, 3, 3)
+        axes = (parent @ left).transpose(-1, -2)                            # (B,24j,3c,3): w_jc
+        # joints
+        offset = position.unsqueeze(2) - position.unsqueeze(1)              # (B,24k,24j,3)
+        turn = torch.linalg.cross(axes.unsqueeze(1), offset.unsqueeze(3), dim=-1) \
+            * self._below.view(1, joints, joints, 1, 1)                     # (B,k,j,c,3)
+        d_rotation = turn.permute(0, 1, 4, 2, 3).reshape(batch, joints, 3, 3 * joints)
+        bone = (parent @ self._bone_dirs).reshape(batch, joints, 3 * nb)    # (B,24,3*NB)
+        d_position_shape = self._below @ bone                               # (B,24,3*NB)
+        d_transl = eye.expand(batch, joints, 3, 3)
+        joints_jac = torch.cat([d_position_shape.view(batch, joints, 3, nb), d_rotation, d_transl], -1)
+        lm = self._num_landmarks
+        if not lm:
+            return out, joints_jac, joints_jac.new_zeros(batch, 0, 3, joints_jac.shape[-1])
+        # landmarks: the part of each joint, in joint order
+        world_b = world.transpose(0, 1)                                     # (B,24,3,4) chain
+        part = (world_b.unsqueeze(1) @ h.view(batch, lm, joints, 4, 1)).squeeze(-1)
+        part = part.index_select(2, self._inverse_order)                    # (B,L,24,3)
+        lever = self._below.T @ part - self._landmark_coupling_below.unsqueeze(-1) * position.unsqueeze(1)
+        turn = torch.linalg.cross(axes.unsqueeze(1), lever.unsqueeze(3), dim=-1)  # (B,L,j,c,3)
+        d_rotation = turn.permute(0, 1, 4, 2, 3).reshape(batch, lm, 3, 3 * joints)
+        world_flat = world_b.transpose(-1, -2).reshape(batch, joints * 4, 3)
+        if self._has_posedirs:
+            # through the pose feature R_m - I of joints 1..23: dR = skew(J_l e_c) R
+            local_joint = local.view(joints, batch, 3, 3).index_select(0, self._inverse_order)[1:]
+            d_local = (left[:, 1:].transpose(-1, -2) @ self._skew_basis).view(
+                batch, joints - 1, 3, 3, 3) @ local_joint.transpose(0, 1).unsqueeze(2)
+            d_h = d_local.reshape(batch, joints - 1, 3, 9).transpose(0, 1).reshape(
+                joints - 1, batch * 3, 9) @ self._landmark_pose_dirs         # (23,3B,L*96)
+            d_h = d_h.view(joints - 1, batch, 3 * lm, joints * 4).transpose(0, 1).reshape(
+                batch, -1, joints * 4)
+            d_corrective = (d_h @ world_flat).view(batch, 3 * (joints - 1), lm, 3).permute(0, 2, 3, 1)
+            d_rotation = torch.cat([d_rotation[..., :3], d_rotation[..., 3:] + d_corrective], -1)
+        d_shape = (self._landmark_shape_dirs @ world_flat).view(batch, nb, lm, 3).permute(0, 2, 3, 1) \
+            + (self._landmark_coupling @ d_position_shape).view(batch, lm, 3, nb)
+        d_transl = eye.expand(batch, lm, 3, 3)
+        return out, joints_jac, torch.cat([d_shape, d_rotation, d_transl], dim=-1)
 
     def vertices(self, betas: Tensor, global_orient: Tensor, body_pose: Tensor,
                  transl: Tensor) -> Tensor:
@@ -298,7 +409,7 @@ class KeypointForward(torch.nn.Module):
                 model.lbs_weights[:, self._order.tolist()].contiguous()))
         rest_flat, dirs, weights = self._mesh_cache
         batch = body_pose.shape[0]
-        world, rest_joints, coefficients = self._pose(betas, global_orient, body_pose)
+        world, rest_joints, coefficients, _, _ = self._pose(betas, global_orient, body_pose)
         rest_points = torch.addmm(rest_flat, coefficients, dirs).view(batch, -1, 3)   # (B,V,3)
         rotation, position = world[..., :3], world[..., 3:]         # (24,B,3,3), (24,B,3,1)
         # joint j moves a rest point x to R_j (x - J_j) + p_j = R_j x + (p_j - R_j J_j)

@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 
 from msg_adapters import outputs
-from msg_adapters.camera import intrinsics_from_camera_info
 from msg_adapters.inputs import INPUT_TYPES, AdapterError, to_frame
 from mfpm_ros.model.body_model import load_body_model
-from mfpm_ros.fitting import Camera, FitConfig, Fitter, Tracker
+from mfpm_ros.fitting import FitConfig, Fitter, Tracker
+from mfpm_ros.geometry import Camera, CameraInfoError
 
 LAYOUT_CHOICES = ("auto", "body25", "coco17", "coco18")
 DEVICE_CHOICES = ("cpu", "cuda")
@@ -128,7 +128,7 @@ class Pipeline:
         settings.validate()
         self.settings = dataclasses.replace(settings)
         self.stats = PipelineStats()
-        self._camera_info = None        # Intrinsics from the latest CameraInfo, if any
+        self._camera_info: Camera | None = None    # from the latest CameraInfo, if any
         self._last_mesh_stamp_ns: int | None = None
         self._next_mesh_ns = 0.0
         self._rejected_at_last_report = 0
@@ -163,12 +163,14 @@ class Pipeline:
 
     def set_camera_info(self, msg) -> None:
         """Takes intrinsics and image size from a sensor_msgs/CameraInfo (AdapterError if bad)."""
-        self._camera_info = intrinsics_from_camera_info(msg)
+        try:
+            self._camera_info = Camera.from_camera_info(msg)
+        except CameraInfoError as error:
+            raise AdapterError(str(error)) from None
 
     def camera(self) -> Camera:
         if self._camera_info is not None:
-            c = self._camera_info
-            return Camera(fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy, width=c.width, height=c.height)
+            return self._camera_info
         s = self.settings
         return Camera.from_image(s.image_width, s.image_height, s.focal_length_px)
 

@@ -21,6 +21,7 @@ Without ``--fx`` the focal length is the image diagonal (Camera.from_image).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -137,7 +138,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _camera(args, keypoints: np.ndarray, path: Path):
-    from mfpm_ros.fitting import Camera
+    from mfpm_ros.geometry import Camera
 
     for name in ("width", "height", "fx", "fy", "cx", "cy"):
         value = getattr(args, name)
@@ -157,15 +158,10 @@ def _camera(args, keypoints: np.ndarray, path: Path):
     else:
         width, height = args.width, args.height
     camera = Camera.from_image(width, height, args.fx)
-    if args.fy is not None:
-        camera.fy = args.fy
-    elif args.fx is None:
+    if args.fx is None and args.fy is None:
         _log(f"no --fx; assuming a focal length of {camera.fx:.0f} px (the image diagonal)")
-    if args.cx is not None:
-        camera.cx = args.cx
-    if args.cy is not None:
-        camera.cy = args.cy
-    return camera
+    given = {name: getattr(args, name) for name in ("fy", "cx", "cy") if getattr(args, name) is not None}
+    return dataclasses.replace(camera, **given)
 
 
 def _person_json(result) -> dict:

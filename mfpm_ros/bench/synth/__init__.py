@@ -34,8 +34,8 @@ setting="same-model", view_deg=None, start_ns=0, config=None, model=None) -> Syn
   ``BodyModel`` (default: the open model, loaded once and cached, float64).
 
 ``SynthSequence`` fields: ``name, setting, layout, rate_hz, seed``, ``camera`` (true
-intrinsics, ``PinholeCamera(fx, fy, cx, cy, width, height)`` with ``.K`` (3,3) and
-``.project(points (...,3)) -> (...,2)``; 1280 x 720, f = 900 px by default), ``fit_camera`` (the intrinsics to
+intrinsics, a ``mfpm_ros.geometry.Camera``; 1280 x 720, f = 900 px by default; points at or
+behind the camera are missing keypoints), ``fit_camera`` (the intrinsics to
 give the fitter / publish as ``CameraInfo``; equal to ``camera`` in same-model), ``people``
 (list of ``PersonInfo(track_id, betas (10,), enter_s, action)``), ``frames`` (list of
 ``SynthFrame``), ``faces`` (F,3) and ``vertices(i) -> list[(V,3)]`` (the true meshes of frame i,
@@ -93,12 +93,12 @@ variation).
 """
 from .actions import (ACTION_SPECS, ACTIONS, DEFAULT_SECONDS, SEQUENCES, SETTINGS, Action,
                       action_slug, canonical_name)
-from .config import CorruptionConfig, MismatchConfig, PinholeCamera, SceneConfig, SynthConfig
+from .config import CorruptionConfig, MismatchConfig, SceneConfig, SynthConfig
 from .corruption import corrupt
 from .motion import JOINT_RANGES_DEG, action_pose, catmull_rom, joint_range
 from .sequence import PersonInfo, SynthFrame, SynthSequence, make_sequence
 
 __all__ = ["ACTION_SPECS", "ACTIONS", "DEFAULT_SECONDS", "SEQUENCES", "SETTINGS", "Action",
-           "action_slug", "canonical_name", "CorruptionConfig", "MismatchConfig", "PinholeCamera",
+           "action_slug", "canonical_name", "CorruptionConfig", "MismatchConfig",
            "SceneConfig", "SynthConfig", "corrupt", "JOINT_RANGES_DEG", "action_pose", "catmull_rom",
            "joint_range", "PersonInfo", "SynthFrame", "SynthSequence", "make_sequence"]

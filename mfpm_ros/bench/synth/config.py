@@ -1,10 +1,7 @@
-"""Configuration of the synthetic sequences: scene, detector corruption, model mismatch; the
-pinhole camera they are seen through."""
+"""Configuration of the synthetic sequences: scene, detector corruption, model mismatch."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-
-import numpy as np
 
 
 @dataclass(frozen=True)
@@ -49,24 +46,3 @@ class SynthConfig:
     shape_sd: float = 1.0                   # betas ~ N(0, sd) (unit-variance adult PCA), clipped
     shape_clip: float = 2.5
 
-
-@dataclass(frozen=True)
-class PinholeCamera:
-    """Pinhole intrinsics in pixels (optical frame: x right, y down, z forward)."""
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
-
-    @property
-    def K(self) -> np.ndarray:
-        """(3,3) intrinsic matrix."""
-        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
-
-    def project(self, points: np.ndarray) -> np.ndarray:
-        """points (...,3) metres, camera frame -> (...,2) pixels (NaN for z <= 0)."""
-        p = np.asarray(points, dtype=np.float64)
-        z = np.where(p[..., 2] > 1e-6, p[..., 2], np.nan)
-        return np.stack([self.fx * p[..., 0] / z + self.cx, self.fy * p[..., 1] / z + self.cy], -1)

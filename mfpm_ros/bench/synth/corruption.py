@@ -5,7 +5,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .config import CorruptionConfig, PinholeCamera
+from mfpm_ros.geometry import Camera
+
+from .config import CorruptionConfig
 
 
 def _torso_occlusion(kp2d: np.ndarray, depth: np.ndarray, names: Sequence[str]) -> np.ndarray:
@@ -51,7 +53,7 @@ _SWAP_GROUPS = (("shoulder", "elbow", "wrist"), ("hip", "knee", "ankle", "big_to
                 ("eye", "ear"))
 
 
-def corrupt(clean: np.ndarray, occluded: np.ndarray, camera: PinholeCamera, names: Sequence[str],
+def corrupt(clean: np.ndarray, occluded: np.ndarray, camera: Camera, names: Sequence[str],
             rng: np.random.Generator, cfg: CorruptionConfig) -> np.ndarray:
     """Detector-like corruption of one person's clean keypoints.
 
@@ -63,9 +65,7 @@ def corrupt(clean: np.ndarray, occluded: np.ndarray, camera: PinholeCamera, name
     K = len(names)
     out = clean.copy()
     if not cfg.enabled:
-        inside = ((out[:, 0] >= 0) & (out[:, 0] < camera.width) & (out[:, 1] >= 0)
-                  & (out[:, 1] < camera.height) & (out[:, 2] > 0))
-        out[~inside] = 0.0
+        out[~(camera.inside(out) & (out[:, 2] > 0))] = 0.0
         return out
     scale = camera.height / 1000.0
     sigma = cfg.noise_px * scale
@@ -85,8 +85,7 @@ def corrupt(clean: np.ndarray, occluded: np.ndarray, camera: PinholeCamera, name
         conf = np.where(jump, np.minimum(conf, rng.uniform(0.2, 0.6, K)), conf)
     out[:, 2] = conf
     # A detector sees neither a point outside the image nor one behind the camera.
-    seen = ((clean[:, 0] >= 0) & (clean[:, 0] < camera.width) & (clean[:, 1] >= 0)
-            & (clean[:, 1] < camera.height) & (clean[:, 2] > 0))
+    seen = camera.inside(clean) & (clean[:, 2] > 0)
     drop = rng.random(K) < cfg.drop_prob
     if cfg.occlusion:
         drop |= occluded & (rng.random(K) < cfg.occluded_drop_prob)
@@ -99,7 +98,5 @@ def corrupt(clean: np.ndarray, occluded: np.ndarray, camera: PinholeCamera, name
                 out[[a, b]] = out[[b, a]]
                 drop[[a, b]] = drop[[b, a]]
                 seen[[a, b]] = seen[[b, a]]
-    inside = ((out[:, 0] >= 0) & (out[:, 0] < camera.width) & (out[:, 1] >= 0)
-              & (out[:, 1] < camera.height))
-    out[drop | ~inside | ~seen] = 0.0
+    out[drop | ~camera.inside(out) | ~seen] = 0.0
     return out

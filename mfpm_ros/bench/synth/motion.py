@@ -1,4 +1,4 @@
-"""Joint motion of the synthetic people: rotations, splines, anatomical ranges, the per-person
+"""Joint motion of the synthetic people: splines, anatomical ranges, the per-person
 joint angles of an action and its ground-plane path."""
 from __future__ import annotations
 
@@ -8,70 +8,6 @@ from mfpm_ros.model.skeleton import JOINT_INDEX as _JIDX, SMPL_JOINT_NAMES as SM
 
 from .actions import Action, expand_keys
 from .config import SynthConfig
-
-
-# ---------------------------------------------------------------------------------------------
-# Rotations (numpy, vectorised)
-
-
-def _rot(axis: int, deg: np.ndarray) -> np.ndarray:
-    """Rotation about a coordinate axis. deg (...,) -> (...,3,3)."""
-    t = np.radians(np.asarray(deg, dtype=np.float64))
-    c, s = np.cos(t), np.sin(t)
-    o, z = np.ones_like(t), np.zeros_like(t)
-    if axis == 0:
-        m = [[o, z, z], [z, c, -s], [z, s, c]]
-    elif axis == 1:
-        m = [[c, z, s], [z, o, z], [-s, z, c]]
-    else:
-        m = [[c, -s, z], [s, c, z], [z, z, o]]
-    return np.moveaxis(np.array(m), (0, 1), (-2, -1))
-
-
-def euler_to_matrix(e_deg: np.ndarray) -> np.ndarray:
-    """Anatomical Euler angles (...,3) degrees -> (...,3,3), R = Rx(a) @ Ry(b) @ Rz(c)."""
-    e = np.asarray(e_deg, dtype=np.float64)
-    return _rot(0, e[..., 0]) @ _rot(1, e[..., 1]) @ _rot(2, e[..., 2])
-
-
-def axis_angle_to_matrix(aa: np.ndarray) -> np.ndarray:
-    """Rodrigues. aa (...,3) radians -> (...,3,3)."""
-    aa = np.asarray(aa, dtype=np.float64)
-    th = np.linalg.norm(aa, axis=-1, keepdims=True)
-    k = aa / np.where(th > 1e-12, th, 1.0)
-    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
-    z = np.zeros_like(kx)
-    K = np.moveaxis(np.array([[z, -kz, ky], [kz, z, -kx], [-ky, kx, z]]), (0, 1), (-2, -1))
-    s, c = np.sin(th)[..., None], np.cos(th)[..., None]
-    return np.eye(3) + s * K + (1 - c) * (K @ K)
-
-
-def matrix_to_axis_angle(R: np.ndarray) -> np.ndarray:
-    """(...,3,3) -> (...,3) radians, via a quaternion (Shepperd; stable near 0 and pi)."""
-    R = np.asarray(R, dtype=np.float64)
-    m = R.reshape(-1, 3, 3)
-    m00, m11, m22 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
-    tr = m00 + m11 + m22
-    # The four candidate quaternions (w, x, y, z), each well conditioned when its pivot is big.
-    s0 = 2 * np.sqrt(np.maximum(tr + 1.0, 1e-12))
-    s1 = 2 * np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 1e-12))
-    s2 = 2 * np.sqrt(np.maximum(1.0 + m11 - m00 - m22, 1e-12))
-    s3 = 2 * np.sqrt(np.maximum(1.0 + m22 - m00 - m11, 1e-12))
-    d21, d02, d10 = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]
-    a01, a02, a12 = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
-    cand = np.stack([
-        np.stack([0.25 * s0, d21 / s0, d02 / s0, d10 / s0], 1),
-        np.stack([d21 / s1, 0.25 * s1, a01 / s1, a02 / s1], 1),
-        np.stack([d02 / s2, a01 / s2, 0.25 * s2, a12 / s2], 1),
-        np.stack([d10 / s3, a02 / s3, a12 / s3, 0.25 * s3], 1)], 1)     # (N,4,4)
-    choice = np.argmax(np.stack([tr, m00, m11, m22], 1), 1)
-    q = cand[np.arange(len(m)), choice]
-    q *= np.where(q[:, :1] < 0, -1.0, 1.0)          # w >= 0: angle in [0, pi]
-    v = q[:, 1:]
-    sn = np.linalg.norm(v, axis=1)
-    ang = 2 * np.arctan2(sn, q[:, 0])
-    aa = v * np.where(sn > 1e-12, ang / np.where(sn > 1e-12, sn, 1.0), 2.0)[:, None]
-    return aa.reshape(R.shape[:-2] + (3,))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -117,7 +53,8 @@ def catmull_rom(knots: np.ndarray, values: np.ndarray, t: np.ndarray, *, period:
 # ---------------------------------------------------------------------------------------------
 # Anatomy
 
-# Normal active ranges of motion, in this module's Euler convention (degrees, per axis
+# Normal active ranges of motion, in the Euler convention of the joint angles (intrinsic XYZ,
+# R = Rx Ry Rz; degrees, per axis
 # (x, y, z) = (flexion/extension, twist or horizontal swing, ab/adduction)), left side; the right
 # side is the mirror image (x, -y, -z). Values follow the AAOS / Norkin & White normal joint
 # ranges (e.g. hip flexion 120, extension 30, abduction 45, adduction 30, rotation 45; knee

@@ -8,14 +8,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mfpm_ros.geometry import Camera
+from mfpm_ros.geometry.rotations import about_axis, euler_to_matrix, matrix_to_axis_angle
 from mfpm_ros.model.skeleton import JOINT_INDEX
 
 from .actions import ACTION_SPECS, DEFAULT_SECONDS, SETTINGS, canonical_name
 from .bodies import (_default_model, _dominant_joint_of_landmarks, _layout_names, _perturbed_model,
                      _regressor)
-from .config import PinholeCamera, SceneConfig, SynthConfig
+from .config import SceneConfig, SynthConfig
 from .corruption import _head_occlusion, _torso_occlusion, corrupt
-from .motion import _path, _rot, action_pose, euler_to_matrix, matrix_to_axis_angle
+from .motion import _path, action_pose
 
 HEAD_JOINT = JOINT_INDEX["head"]
 
@@ -47,8 +49,8 @@ class SynthSequence:
     layout: str
     rate_hz: float
     seed: int
-    camera: PinholeCamera
-    fit_camera: PinholeCamera
+    camera: Camera
+    fit_camera: Camera
     people: list[PersonInfo]
     frames: list[SynthFrame]
     faces: np.ndarray              # (F,3)
@@ -179,7 +181,7 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     head_lm = np.isin(np.array(lm_names), ["nose", "left_eye", "right_eye", "left_ear", "right_ear"])
 
     # Camera: true intrinsics, and what the fitter is told.
-    cam = PinholeCamera(scene.focal_px, scene.focal_px, scene.width / 2.0, scene.height / 2.0,
+    cam = Camera(scene.focal_px, scene.focal_px, scene.width / 2.0, scene.height / 2.0,
                         scene.width, scene.height)
     fit_cam = cam
     if mismatch:
@@ -226,7 +228,7 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
         euler, heading, pos = _person_motion(
             name, actions[p], p, t, seed, cfg, enters[p], entries[p],
             face_camera + _rng(seed, name, p, "face").uniform(-30, 30))
-        R_root = _rot(1, heading) @ euler_to_matrix(euler[:, 0])        # heading, then lean
+        R_root = about_axis("y", np.radians(heading)) @ euler_to_matrix(euler[:, 0])  # heading, lean
         body_pose = matrix_to_axis_angle(euler_to_matrix(euler[:, 1:])).reshape(n_frames, 69)
         mrng = _rng(seed, name, p, "mismatch")
         pmodel = _perturbed_model(model, mrng, cfg.mismatch, betas) if mismatch else model
@@ -277,15 +279,14 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
             # is in it or on how many frames the sequence has.
             prng = _rng(seed, name, "corruption", setting, layout, i, p)
             pts = d["kp_c"][i]
-            uv = cam.project(pts)
-            in_front = pts[:, 2] > 0.05
-            clean = np.concatenate([np.nan_to_num(uv), in_front[:, None].astype(float)], 1)
+            in_front = cam.in_front(pts)          # behind the camera: missing, xy 0
+            uv = np.where(in_front[:, None], cam.project(pts), 0.0)
+            clean = np.concatenate([uv, in_front[:, None].astype(float)], 1)
             nose = d["j25_c"][i][0]
             occ = (_head_occlusion(names, d["head_fwd"][i], d["head_left"][i], -nose / np.linalg.norm(nose))
                    | _torso_occlusion(uv, pts[:, 2], names))
             det = corrupt(clean, occ, cam, names, prng, cfg.corruption)
-            inside = ((clean[:, 0] >= 0) & (clean[:, 0] < cam.width) & (clean[:, 1] >= 0)
-                      & (clean[:, 1] < cam.height) & in_front)
+            inside = cam.inside(clean) & in_front
             if inside.sum() < scene.min_visible:
                 continue
             tids.append(people_info[p].track_id)
