@@ -345,6 +345,52 @@ def test_open_model_runs_through_smplx():
     assert 1.60 <= height <= 1.80, height
 
 
+def test_open_model_carries_its_shape_population():
+    """The open model's betas come with the population they describe (a Gaussian per age
+    band); SMPL-format files without one, like an open model file from before it, load
+    with none (their prior stays the unit Gaussian)."""
+    model = load_body_model()
+    pop = model.shape_population
+    assert pop is not None and pop.num_betas == 10
+    assert pop.age_bands[0, 0] <= 4.0 and pop.age_bands[-1, 1] >= 90.0
+    np.testing.assert_allclose(pop.weights.sum(), 1.0)
+    # a marginal for fewer betas
+    assert load_body_model(num_betas=4).shape_population.means.shape == (len(pop.weights), 4)
+    # adults drawn from it are adults; small children are small
+    rng = np.random.default_rng(0)
+    adults, kids = pop.sample(rng, 200, ages=(18, 65)), pop.sample(rng, 200, ages=(4, 8))
+    assert abs(adults[:, 0].mean()) < 0.15 and kids[:, 0].mean() < -2.5
+
+
+def test_file_without_shape_population_loads_as_before(tmp_path):
+    from mfpm_ros.model.population import ARRAY_NAMES
+    with np.load(open_model_path(), allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files if k not in ARRAY_NAMES}
+    old = load_body_model(write_npz(tmp_path / "old_open.npz", arrays))
+    assert old.shape_population is None
+    assert torch.equal(old.v_template, load_body_model().v_template)
+    assert load_body_model(write_npz(tmp_path / "s.npz", synthetic_smpl_arrays(seed=1))
+                           ).shape_population is None
+
+
+@pytest.mark.parametrize("change, words", [
+    (lambda a: a.pop("shape_prior_weights"), "not 'shape_prior_weights'"),
+    (lambda a: a.__setitem__("shape_prior_covariances", -a["shape_prior_covariances"]),
+     "not positive definite"),
+    (lambda a: a.__setitem__("shape_prior_means", a["shape_prior_means"][:, :4]),
+     "expected (11, 4, 4)"),
+    (lambda a: a.__setitem__("shape_prior_weights", 0 * a["shape_prior_weights"]),
+     "positive numbers"),
+    (lambda a: a["shape_prior_means"].__setitem__((0, 0), np.nan), "NaN"),
+])
+def test_broken_shape_population_is_a_model_file_error(tmp_path, change, words):
+    with np.load(open_model_path(), allow_pickle=False) as npz:
+        arrays = {k: npz[k].copy() for k in npz.files}
+    change(arrays)
+    message = _error(write_npz(tmp_path / "bad.npz", arrays))
+    assert "shape prior" in message and words in message, message
+
+
 # ---------------------------------------------------------------------------------------------
 # Real-file layouts
 # ---------------------------------------------------------------------------------------------

@@ -149,6 +149,8 @@ class Fitter:
         self.forward = KeypointForward(self.model64)
         self.landmark_names = self.forward.landmark_names
         self.gmm = Pr.load_gmm(gmm_path).to(torch.float64, self.device) if gmm_path else None
+        prior = Pr.population_prior(model)
+        self.shape_prior = prior.to(torch.float64, self.device) if prior is not None else None
         self.spheres = Pr.build_spheres(self.model64).to(torch.float64, self.device)
         lo, hi = Pr.range_limits_rad()
         self.range_lo = torch.as_tensor(lo)

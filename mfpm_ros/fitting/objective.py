@@ -158,7 +158,7 @@ class Objective:
         if t.angle_weight > 0:
             out["angle_prior"] = Pr.angle_prior_residuals(pose, t.angle_weight)
         if t.shape_weight > 0:
-            out["shape_prior"] = Pr.shape_residuals(p[..., BETAS], t.shape_weight)
+            out["shape_prior"] = Pr.shape_residuals(p[..., BETAS], t.shape_weight, f.shape_prior)
         if t.interpenetration_weight > 0:
             out["interpenetration"] = Pr.interpenetration_residuals(
                 joints.view(S, B, 24, 3), p[..., BETAS], f.spheres, t.interpenetration_weight)

@@ -6,7 +6,8 @@
   range limits (:data:`JOINT_RANGES_DEG`) plus a weak pull to a relaxed neutral pose;
 * interpenetration E_sp: spheres along the torso and limbs whose radii come from the model's
   surface and follow the shape (:class:`SphereSet`); overlap of non-adjacent parts is penalised;
-* shape prior E_beta: ``|beta|^2``.
+* shape prior E_beta: the negative log-density of the model's own population (a Gaussian per age
+  band, :func:`population_prior`) when its file has one, else SMPLify's ``|beta|^2``.
 
 Pose vectors are SMPL's ``body_pose`` (69 = 23 joints x axis-angle), joint j at ``3*(j-1)``.
 SMPL's rest frames are aligned with the body: x = the body's left, y = up, z = forward.
@@ -208,28 +209,35 @@ def load_gmm(path: str | Path) -> GMMPrior:
         raise ModelFileError(f"{path}: GMM 'weights' has shape {weights.shape}, expected ({k},)")
     if (weights <= 0).any():
         raise ModelFileError(f"{path}: GMM 'weights' must be positive")
-    covars = 0.5 * (covars + covars.transpose(0, 2, 1))
     try:
-        precisions = np.linalg.inv(covars)
-        chol = np.linalg.cholesky(0.5 * (precisions + precisions.transpose(0, 2, 1)))
-        sign, logdet = np.linalg.slogdet(covars)
+        return gaussian_mixture(str(path), means, covars, weights)
     except np.linalg.LinAlgError:
         raise ModelFileError(f"{path}: a GMM covariance is not positive definite") from None
+
+
+def gaussian_mixture(source: str, means: np.ndarray, covars: np.ndarray, weights: np.ndarray
+                     ) -> GMMPrior:
+    """The :class:`GMMPrior` of a Gaussian mixture: means (K,D), covariances (K,D,D), weights
+    (K,) > 0. Raises ``np.linalg.LinAlgError`` when a covariance is not positive definite."""
+    covars = 0.5 * (covars + covars.transpose(0, 2, 1))
+    precisions = np.linalg.inv(covars)
+    chol = np.linalg.cholesky(0.5 * (precisions + precisions.transpose(0, 2, 1)))
+    sign, logdet = np.linalg.slogdet(covars)
     if (sign <= 0).any() or not np.isfinite(chol).all():
-        raise ModelFileError(f"{path}: a GMM covariance is not positive definite")
+        raise np.linalg.LinAlgError("covariance not positive definite")
     const = -np.log(weights / weights.sum()) + 0.5 * logdet
     const = const - const.min()              # >= 0, so it can be a residual's square
     as_t = lambda a: torch.as_tensor(a, dtype=torch.float64)  # noqa: E731
-    return GMMPrior(str(path), as_t(means), as_t(chol), as_t(const))
+    return GMMPrior(source, as_t(means), as_t(chol), as_t(const))
 
 
 def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float) -> Tensor:
     """Max-mixture residuals of the best component k per sample (SMPLify's
-    ``MaxMixtureCompleteWrapper``): body_pose (..., 69) -> (..., 70) =
+    ``MaxMixtureCompleteWrapper``): body_pose (..., D) -> (..., D + 1) =
     ``[weight sqrt(0.5) chol_k^T (theta - mu_k), weight sqrt(c_k)]``, so the energy is
     ``weight^2 (0.5 Mahalanobis_k + c_k)`` with ``c_k >= 0`` (see :class:`GMMPrior`)."""
-    diff = body_pose.unsqueeze(-2) - gmm.means                              # (...,K,69)
-    whitened = torch.einsum("...ki,kij->...kj", diff, gmm.chol)           # (...,K,69)
+    diff = body_pose.unsqueeze(-2) - gmm.means                              # (...,K,D)
+    whitened = torch.einsum("...ki,kij->...kj", diff, gmm.chol)           # (...,K,D)
     energy = 0.5 * (whitened * whitened).sum(-1) + gmm.const              # (...,K)
     best = energy.argmin(-1, keepdim=True)                                 # (...,1)
     chosen = torch.take_along_dim(whitened, best.unsqueeze(-1), dim=-2).squeeze(-2)
@@ -239,9 +247,27 @@ def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float) -> Tensor:
 
 # --- shape prior ------------------------------------------------------------------------------
 
-def shape_residuals(betas: Tensor, weight: float) -> Tensor:
-    """(..., NB) -> (..., NB): ``weight * beta`` (betas are unit-variance PCA coefficients)."""
-    return weight * betas
+def population_prior(model: BodyModel) -> GMMPrior | None:
+    """The shape prior of a model whose file carries its population (the open model: a
+    Gaussian per age band over its betas, see ``mfpm_ros.model.population``); None when it
+    has none (SMPL files: unit-variance adult PCA betas, whose prior is the unit Gaussian)."""
+    pop = model.shape_population
+    if pop is None:
+        return None
+    return gaussian_mixture(f"{model.name} shape population", pop.means, pop.covariances,
+                            pop.weights)
+
+
+def shape_residuals(betas: Tensor, weight: float, prior: GMMPrior | None = None) -> Tensor:
+    """E_beta. Without a population: (..., NB) -> (..., NB) ``weight * beta`` [SMPLify: betas
+    are unit-variance PCA coefficients of one adult population, energy ``weight^2 |beta|^2``].
+    With one: the mixture's negative log-density on the same scale, ``weight^2 (Mahalanobis_k
+    + 2 c_k)`` of the best component k, (..., NB + 1); for a single unit Gaussian at 0 that is
+    exactly SMPLify's term, so SMPLify's annealed weights keep their meaning: a person as far
+    from the people of their own age as one adult sd is from the adult mean costs the same."""
+    if prior is None:
+        return weight * betas
+    return gmm_residuals(betas, prior, weight * math.sqrt(2.0))
 
 
 # --- interpenetration ---------------------------------------------------------------------------

@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from .population import ARRAY_NAMES as _POPULATION_ARRAYS
+from .population import ShapePopulation, population_from_arrays, population_problem
 from .safe_pickle import ModelFileError, UnsafePickleError, safe_load_pickle
 from mfpm_ros import DATA_DIR
 from mfpm_ros.files import input_file_problem
@@ -91,7 +93,7 @@ _FAMILIES = {
 
 _REQUIRED = ("v_template", "shapedirs", "J_regressor", "weights", "kintree_table", "f")
 _OPTIONAL = ("posedirs", "joint_names", "landmark_names", "landmark_vertex_ids",
-             "landmark_vertex_weights", "surface_vertex_count", "model_name")
+             "landmark_vertex_weights", "surface_vertex_count", "model_name", *_POPULATION_ARRAYS)
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,6 +104,9 @@ class BodyModel:
     joints 1..23), or None when the model has no pose correctives.
     ``landmarks`` maps a name of :data:`LANDMARK_NAMES` to ``(vertex_ids (N,), weights (N,))``,
     a fixed blend of mesh vertices; the dict order is the model's landmark order.
+    ``shape_population``: who the betas describe (the open model's population of all ages, a
+    Gaussian mixture over the betas, see :mod:`mfpm_ros.model.population`), or None for files
+    without one (SMPL's unit-variance adult betas).
     """
     name: str
     path: str
@@ -117,6 +122,7 @@ class BodyModel:
     num_betas: int
     surface_vertex_count: int = field(default=-1)  # vertices [0, n) are skin; -1 = all
     family: str = "SMPL"                            # the file's family: SMPL, SMPL-H, SMPL-X
+    shape_population: ShapePopulation | None = None
 
     @property
     def num_vertices(self) -> int:
@@ -386,6 +392,13 @@ def _build_model(arrays: dict, path: Path, *, num_betas: int, dtype: torch.dtype
         family, j_regressor, weights, parents_file, posedirs_file, path)
 
     landmarks = _landmarks(arrays, num_vertices, path)
+    problem = population_problem(arrays)
+    if problem is None and _POPULATION_ARRAYS[0] in arrays \
+            and arrays[_POPULATION_ARRAYS[0]].shape[1] != available:
+        problem = (f"'shape_prior_means' is over {arrays[_POPULATION_ARRAYS[0]].shape[1]} betas "
+                   f"but 'shapedirs' has {available}")
+    if problem:
+        raise ModelFileError(f"{path}: shape prior: {problem}")
     joint_names = SMPL_JOINT_NAMES
     if "joint_names" in arrays:
         names = tuple(str(n) for n in np.asarray(arrays["joint_names"]).reshape(-1))
@@ -415,6 +428,7 @@ def _build_model(arrays: dict, path: Path, *, num_betas: int, dtype: torch.dtype
         num_betas=used_betas,
         surface_vertex_count=surface,
         family=family.name,
+        shape_population=population_from_arrays(arrays, used_betas),
     )
 
 

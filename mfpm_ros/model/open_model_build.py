@@ -1,8 +1,9 @@
 """Build the open body model (`mfpm_ros/data/open_body_neutral.npz`) from the `anny` package.
 
-The result is a neutral adult body in SMPL's exact format (array names, joint order, kinematic
-tree, rest pose and axes), so that a pose vector means the same thing on it as on SMPL, and so that
-`smplx.SMPL` can run it through a `data_struct`. Only this build step needs `anny`; the file itself
+The result is a gender-neutral body of all ages from 4 to 90 (its rest shape an average adult) in
+SMPL's exact format (array names, joint order, kinematic tree, rest pose and axes), so that a pose
+vector means the same thing on it as on SMPL, and so that `smplx.SMPL` can run it through a
+`data_struct`. Only this build step needs `anny`; the file itself
 loads with numpy alone.
 
 How it is derived (see also `mfpm_ros/data/NOTICE`):
@@ -25,16 +26,25 @@ How it is derived (see also `mfpm_ros/data/NOTICE`):
   A-to-T rotations composed with theta (up to the blend of skinning transforms near joints).
 * Axes: Anny works in Blender's z-up frame facing -y; SMPL is y-up facing +z with the body's left
   at +x. `ANNY_TO_SMPL` (x, y, z) -> (x, z, -y) converts (it is MakeHuman's own OBJ frame).
-* Shape: Anny's phenotype space restricted to adults (morphological age 18-65, sampled with Anny's
-  `SimpleShapeDistribution`, calibrated on WHO height data), reduced by PCA of the T-posed skin
-  vertices to `NUM_BETAS` components; beta = 0 is the adult mean and each beta has unit variance
-  over the sample. Every component is a combination of Anny blendshape coefficients, so the
-  helper vertices (and hence the joints) follow exactly (`adult_shape_basis`).
+* Shape: Anny's phenotype space over a population of all ages from 4 to 90 (`POPULATION_AGES`:
+  the age structure of the EU-27 on 1 January 2023, so children and teenagers are about 15 % of
+  it and people over 65 about 22 %), phenotypes drawn for each age with Anny's
+  `SimpleShapeDistribution` (calibrated on WHO height-for-age data), reduced by PCA of the
+  T-posed skin vertices to `NUM_BETAS` components, each with unit variance over the population.
+  beta = 0 is moved to the mean adult (18-65), so the rest model and the fitter's start are an
+  average adult as before; children lie a few units along the first components. Every
+  component is a combination of Anny blendshape coefficients, so the helper vertices (and hence
+  the joints) follow exactly (`shape_basis`). With children in the space 10 components keep
+  sampled adults at 1.2 mm mean vertex error (0.86 mm in the adult-only space this replaces)
+  and bring children from 8.7 mm to 2.3 mm.
+* Shape prior: the population's distribution over the betas, one Gaussian per age band
+  (`PRIOR_AGE_BANDS`) weighted by its share of the population, stored with the model
+  (`mfpm_ros.model.population`); the fitter's shape term is its negative log-density.
 * Surface: the eyeballs, eye and mouth cavities and tongue are removed with Anny's face
   segmentation labels; faces are Anny's triangulation. Anny has no pose correctives, so no
   `posedirs` is stored (loaders supply zeros).
 * Landmarks (keypoints that are not joints): nose, eyes and ears are small non-negative blends of
-  skin vertices fitted to Anny's own COCO keypoint regressor over many adult shapes (the eye
+  skin vertices fitted to Anny's own COCO keypoint regressor over many shapes of all ages (the eye
   regressor mostly weights the removed eyeballs; the fit moves it onto the surrounding eyelids).
   Toes and heels are picked on the foot surface (`_foot_landmarks`).
 
@@ -57,11 +67,12 @@ import numpy as np
 
 from mfpm_ros import DATA_DIR
 
+from .population import ADULT_AGES, ShapePopulation
 from .skeleton import SMPL_JOINT_NAMES, SMPL_PARENTS
 
 DEFAULT_OUTPUT = DATA_DIR / "open_body_neutral.npz"
 MODEL_NAME = "open_body_neutral"
-VERSION = "1.0.0"
+VERSION = "2.0.0"
 LICENCE = (
     "Derived from Anny 0.6.2 (NAVER LABS, Apache-2.0) and MakeHuman data (CC0); "
     "see mfpm_ros/data/NOTICE"
@@ -89,11 +100,19 @@ REMOVED_SEGMENTS = (
 ANNY_TO_SMPL = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 NUM_BETAS = 10
-NUM_SHAPE_SAMPLES = 4000
-ADULT_AGE_RANGE = (18.0, 65.0)  # morphological age, years
+NUM_SHAPE_SAMPLES = 8000
+# The population the shape space and its prior describe: ages 4-90 with the age structure of the
+# EU-27 on 1 January 2023 (Eurostat, "Population structure and ageing": 14.8 % aged 0-14, 63.8 %
+# 15-64, 21.3 % 65 and over), uniform within each group; (from, to, % of the population per
+# year of age). A robot in homes, schools and hospitals meets all of them; 4 is about where
+# children walk and stand like the benchmark's actions, 90 where Anny's age sampler ends.
+POPULATION_AGES = ((4.0, 15.0, 14.8 / 15), (15.0, 65.0, 63.8 / 50), (65.0, 90.0, 21.3 / 25))
+ADULT_AGE_RANGE = ADULT_AGES  # beta = 0 is the mean of these adults (morphological age, years)
+# Age bands of the shape prior's Gaussians: two years wide while children grow, wider after.
+PRIOR_AGE_BANDS = (4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 30.0, 45.0, 65.0, 90.0)
 SEED = 20251213
 LANDMARK_MAX_VERTICES = 8  # N of landmark_vertex_ids (L, N)
-LANDMARK_FIT_SHAPES = 200  # adult shapes the landmark blends are fitted over
+LANDMARK_FIT_SHAPES = 200  # population shapes the landmark blends are fitted over
 LANDMARK_CANDIDATES = 32  # nearest skin vertices a regressor landmark may blend
 
 
@@ -128,22 +147,49 @@ def anny_bone_to_smpl(label: str) -> int:
     return SMPL_BONES.index(label)
 
 
-def sample_adult_phenotypes(model, n: int, seed: int):
-    """(n, P) phenotype parameters (model.phenotype_labels order) of adults drawn with Anny's
-    SimpleShapeDistribution, morphological age uniform in ADULT_AGE_RANGE. Uses its own RNG
-    state so the sample is reproducible and the caller's RNG is left alone."""
+def population_ages(n: int, groups=POPULATION_AGES) -> np.ndarray:
+    """(n,) ages (years) following the piecewise-uniform age density ``groups`` ((from, to,
+    density) rows) exactly: its quantiles at (i + 0.5) / n, youngest first."""
+    lo = np.array([g[0] for g in groups])
+    hi = np.array([g[1] for g in groups])
+    mass = (hi - lo) * np.array([g[2] for g in groups])
+    cdf = np.concatenate([[0.0], np.cumsum(mass) / mass.sum()])
+    u = (np.arange(n) + 0.5) / n
+    group = np.searchsorted(cdf, u, side="right") - 1
+    return lo[group] + (u - cdf[group]) / (cdf[group + 1] - cdf[group]) * (hi - lo)[group]
+
+
+class _GivenAges:
+    """Stands in for the age distribution SimpleShapeDistribution draws from: it returns the
+    ages it was given, so the caller sets the age mix."""
+
+    def __init__(self, ages):
+        self.ages = ages
+
+    def sample(self, shape):
+        return self.ages
+
+
+def sample_phenotypes(model, ages: np.ndarray, seed: int):
+    """(n, P) phenotype parameters (model.phenotype_labels order) of people of morphological
+    ages ``ages`` (n,) years; gender, height, weight, muscle and proportions drawn by Anny's
+    SimpleShapeDistribution for each age. Uses its own RNG state so the sample is reproducible
+    and the caller's RNG is left alone."""
     import torch
     from anny.shape_distribution import SimpleShapeDistribution
 
+    ages = torch.as_tensor(np.asarray(ages, dtype=np.float64), dtype=model.dtype)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        age = torch.distributions.Uniform(
-            torch.tensor(ADULT_AGE_RANGE[0], dtype=model.dtype),
-            torch.tensor(ADULT_AGE_RANGE[1], dtype=model.dtype),
-        )
-        dist = SimpleShapeDistribution(model, morphological_age_distribution=age)
-        _, kwargs = dist.sample(n)
+        dist = SimpleShapeDistribution(model, morphological_age_distribution=_GivenAges(ages))
+        _, kwargs = dist.sample(len(ages))
     return torch.stack([kwargs[label] for label in model.phenotype_labels], dim=1)
+
+
+def sample_adult_phenotypes(model, n: int, seed: int):
+    """(n, P) phenotypes of adults, morphological age uniform in ADULT_AGE_RANGE."""
+    ages = np.random.default_rng(seed).uniform(*ADULT_AGE_RANGE, n)
+    return sample_phenotypes(model, ages, seed)
 
 
 def phenotype_coefficients(model, phenotypes):
@@ -295,16 +341,17 @@ def dense_bone_weights(model) -> np.ndarray:
     return W
 
 
-def adult_shape_basis(coefficients: np.ndarray, tposed_skin_blendshapes: np.ndarray,
-                      num_betas: int = NUM_BETAS):
-    """PCA of the adult phenotype space, expressed in Anny blendshape coefficients.
+def shape_basis(coefficients: np.ndarray, tposed_skin_blendshapes: np.ndarray,
+                origin: np.ndarray, num_betas: int = NUM_BETAS):
+    """PCA of the sampled population, expressed in Anny blendshape coefficients.
 
-    coefficients: (n, K) Anny blendshape coefficients of n sampled adults;
+    coefficients: (n, K) Anny blendshape coefficients of n sampled people;
     tposed_skin_blendshapes: (K, V, 3) the T-posed skin offset of each blendshape (the T-posed
-    skin is linear in the coefficients). Returns (c_mean (K,), E (K, num_betas), explained
-    (num_betas,)): beta corresponds exactly to Anny's coefficients c_mean + E @ beta, each beta
-    has unit variance over the sample, and explained is each component's fraction of the total
-    variance of the skin vertices.
+    skin is linear in the coefficients); origin: (n,) bool, the people whose mean becomes
+    beta = 0 (the adults). Returns (c_origin (K,), E (K, num_betas), betas (n, num_betas),
+    explained (num_betas,)): beta corresponds exactly to Anny's coefficients c_origin + E @ beta,
+    each beta has unit variance over the sample, ``betas`` are the sample's own, and explained is
+    each component's fraction of the total variance of the skin vertices.
     """
     c_mean = coefficients.mean(axis=0)
     cc = coefficients - c_mean
@@ -316,11 +363,34 @@ def adult_shape_basis(coefficients: np.ndarray, tposed_skin_blendshapes: np.ndar
     # Component k is X.T @ S[:, k] / sqrt(n) = G.T @ (cc.T @ S[:, k] / sqrt(n)): beta_k =
     # sqrt(n) S[:, k] has unit variance and zero mean over the sample.
     E = cc.T @ S[:, :num_betas] / np.sqrt(len(cc))
+    betas = np.sqrt(len(cc)) * S[:, :num_betas]
     # Deterministic signs: the largest-magnitude vertex offset of each component is positive.
     dirs = G.T @ E
     peak = np.abs(dirs).argmax(axis=0)
-    E = E * np.sign(dirs[peak, np.arange(num_betas)])
-    return c_mean, E, explained[:num_betas]
+    sign = np.sign(dirs[peak, np.arange(num_betas)])
+    E, betas = E * sign, betas * sign
+    # The origin moves to the adults' mean: a point of the same affine subspace, so nothing
+    # about the space changes but which body beta = 0 is.
+    shift = betas[origin].mean(axis=0)
+    return c_mean + E @ shift, E, betas - shift, explained[:num_betas]
+
+
+def shape_population(betas: np.ndarray, ages: np.ndarray,
+                     bands: tuple[float, ...] = PRIOR_AGE_BANDS) -> ShapePopulation:
+    """The sampled population as a Gaussian mixture over its betas: betas (n, NB) of people of
+    ages (n,) years; one component per age band [bands[i], bands[i+1]) with the sample mean
+    and covariance of its members, weighted by its share of the sample."""
+    means, covs, weights, edges = [], [], [], []
+    for lo, hi in zip(bands[:-1], bands[1:]):
+        members = betas[(ages >= lo) & (ages < hi)]
+        assert len(members) > 4 * betas.shape[1], f"too few people aged {lo}-{hi}"
+        means.append(members.mean(axis=0))
+        covs.append(np.cov(members, rowvar=False))
+        weights.append(len(members) / len(betas))
+        edges.append((lo, hi))
+    weights = np.asarray(weights)
+    return ShapePopulation(np.stack(means), np.stack(covs), weights / weights.sum(),
+                           np.asarray(edges, dtype=np.float64))
 
 
 def _fit_blend(targets: np.ndarray, candidates: np.ndarray, max_vertices: int):
@@ -353,7 +423,7 @@ def regressor_landmarks(shapes_rest: np.ndarray, skin_vertices: np.ndarray):
     """Nose, eyes and ears from Anny's COCO regressor, as small blends of skin vertices.
 
     shapes_rest: (S, V, 3) Anny A-pose rest vertices (all base-mesh vertices, SMPL axes) of S
-    adult shapes. The COCO regressor is evaluated on all vertices (so the eye keypoints sit on
+    shapes. The COCO regressor is evaluated on all vertices (so the eye keypoints sit on
     the eyeballs as Anny defines them), then refitted over the LANDMARK_CANDIDATES skin vertices
     nearest to it at the mean shape. Returns {name: (skin indices (n,), weights (n,), rms m)};
     indices are positions in skin_vertices.
@@ -419,7 +489,9 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
     `c_mean` (K,) and `E` (K, NB) (beta -> Anny blendshape coefficients c_mean + E @ beta),
     `tpose_rotations` (24,3,3) SMPL-axes world rotations of the A-to-T re-posing,
     `skin_base_vertices` (surface_vertex_count,) Anny vertex index of each skin vertex,
-    `explained` (NB,) PCA variance fractions and `landmark_rms` {name: fit rms in metres}."""
+    `explained` (NB,) PCA variance fractions, `population` (the ShapePopulation stored),
+    `sample_betas` (n, NB) and `sample_ages` (n,) of the sampled people, and `landmark_rms`
+    {name: fit rms in metres}."""
     t0 = time.time()
     if model is None:
         model = load_anny_model()
@@ -461,11 +533,13 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
     th = _to_smpl_axes(model.template_bone_heads.numpy())
     bh = _to_smpl_axes(model.bone_heads_blendshapes.numpy())  # (K, B, 3)
 
-    # --- A -> T rotations, fixed once at the mean adult (mean of the same sample as the PCA).
-    c_sample = phenotype_coefficients(
-        model, sample_adult_phenotypes(model, NUM_SHAPE_SAMPLES, SEED)).numpy()
-    c_bar = c_sample.mean(axis=0)
-    heads_mean = th + np.einsum("k,kbi->bi", c_bar, bh)
+    # --- the population sample (the PCA and the prior are made from it).
+    ages = population_ages(NUM_SHAPE_SAMPLES)
+    c_sample = phenotype_coefficients(model, sample_phenotypes(model, ages, SEED)).numpy()
+    adults = (ages >= ADULT_AGE_RANGE[0]) & (ages < ADULT_AGE_RANGE[1])
+
+    # --- A -> T rotations, fixed once at the mean adult.
+    heads_mean = th + np.einsum("k,kbi->bi", c_sample[adults].mean(axis=0), bh)
     A_smpl = tpose_rotations(heads_mean, labels)
     A_bones = bone_world_rotations(A_smpl, labels)
 
@@ -474,11 +548,14 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
     T_blend = repose_points(bs[:, keep], bh, W_anny, A_bones, parents)  # (K, V', 3)
     log(f"re-posed template and {len(T_blend)} blendshapes in {time.time() - t0:.1f} s")
 
-    c_mean, E, explained = adult_shape_basis(c_sample, T_blend[:, :n_skin])
+    c_mean, E, sample_betas, explained = shape_basis(c_sample, T_blend[:, :n_skin], adults)
     v_template = T_template + np.einsum("k,kvi->vi", c_mean, T_blend)
     shapedirs = np.einsum("kvi,kn->vin", T_blend, E)  # (V', 3, NB)
     log(f"PCA: {NUM_BETAS} components explain {100 * explained.sum():.3f} % "
         f"(first: {np.round(100 * explained[:4], 2).tolist()})")
+    population = shape_population(sample_betas, ages)
+    log(f"shape prior: {len(population.weights)} age bands, "
+        f"{100 * population.weights[population.age_bands[:, 1] <= 18].sum():.1f} % under 18")
 
     # --- joint regressor: the mean of each joint's 8 helper cube vertices.
     J_regressor = np.zeros((24, len(keep)))
@@ -486,7 +563,8 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
         J_regressor[j, n_skin + 8 * j + np.arange(8)] = 1.0 / 8.0
 
     # --- landmarks.
-    fit_shapes = c_sample[:LANDMARK_FIT_SHAPES]
+    # (a spread over the whole population: the sample is sorted by age)
+    fit_shapes = c_sample[np.linspace(0, len(c_sample) - 1, LANDMARK_FIT_SHAPES).astype(int)]
     rest_A = tv[None] + np.einsum("sk,kvi->svi", fit_shapes, bs)  # (S, V, 3) A-pose, all verts
     lms = regressor_landmarks(rest_A, skin)
     lms.update(_foot_landmarks(v_template[:n_skin], skin, weights[:n_skin]))
@@ -504,7 +582,8 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
 
     if details is not None:
         details.update(c_mean=c_mean, E=E, tpose_rotations=A_smpl, skin_base_vertices=skin,
-                       explained=explained,
+                       explained=explained, population=population, sample_betas=sample_betas,
+                       sample_ages=ages,
                        landmark_rms={name: lms[name][2] for name in LANDMARK_NAMES})
     kintree = np.stack([np.array(SMPL_PARENTS), np.arange(24)]).astype(np.int64)
     return {
@@ -522,6 +601,7 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
         "model_name": np.array(MODEL_NAME),
         "version": np.array(VERSION),
         "licence": np.array(LICENCE),
+        **{name: value.astype(np.float64) for name, value in population.arrays().items()},
     }
 
 

@@ -8,7 +8,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .config import MismatchConfig
+from mfpm_ros.model.population import ADULT_AGES
+
+from .config import MismatchConfig, SynthConfig
 
 
 @lru_cache(maxsize=4)
@@ -38,6 +40,17 @@ def _dominant_joint_of_landmarks(model, names: Sequence[str]) -> np.ndarray:
         vid, vw = model.landmarks[n]
         out.append(int(np.argmax((np.asarray(vw)[:, None] * w[np.asarray(vid)]).sum(0))))
     return np.array(out, dtype=np.int64)
+
+
+def random_adult_betas(model, rng: np.random.Generator, cfg: SynthConfig) -> np.ndarray:
+    """(NB,) betas of one random adult. The open model's betas span all ages, so adults come
+    from its population's adult age bands (18-65); a file without a population (SMPL) has
+    unit-variance adult betas: N(0, shape_sd). Either way clipped at shape_clip sd."""
+    pop = model.shape_population
+    if pop is None:
+        return np.clip(rng.normal(0.0, cfg.shape_sd, model.num_betas), -cfg.shape_clip,
+                       cfg.shape_clip)
+    return pop.sample(rng, 1, ages=ADULT_AGES, clip_sd=cfg.shape_clip, spread=cfg.shape_sd)[0]
 
 
 def _perturbed_model(model, rng: np.random.Generator, mcfg: MismatchConfig, betas: np.ndarray):

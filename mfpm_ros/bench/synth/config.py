@@ -46,7 +46,8 @@ class SynthConfig:
     mismatch: MismatchConfig = field(default_factory=MismatchConfig)
     head_yaw_deg: float = 50.0              # amplitude of the independent head turns
     head_pitch_deg: float = 15.0
-    shape_sd: float = 1.0                   # betas ~ N(0, sd) (unit-variance adult PCA), clipped
+    # random adults: the model population's adult bands (SMPL: N(0, 1)), z ~ N(0, sd), clipped
+    shape_sd: float = 1.0
     shape_clip: float = 2.5
 
 

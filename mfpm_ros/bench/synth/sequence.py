@@ -12,7 +12,7 @@ from mfpm_ros.model.skeleton import JOINT_INDEX
 
 from .actions import ACTION_SPECS, DEFAULT_SECONDS, SETTINGS, canonical_name
 from .bodies import (_default_model, _dominant_joint_of_landmarks, _layout_names, _perturbed_model,
-                     _regressor)
+                     _regressor, random_adult_betas)
 from .config import PinholeCamera, SceneConfig, SynthConfig
 from .corruption import _head_occlusion, _torso_occlusion, corrupt
 from .motion import _path, _rot, action_pose, euler_to_matrix, matrix_to_axis_angle
@@ -222,7 +222,7 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     tb = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=dtype)
     for p in range(people):
         prng = _rng(seed, name, p, "shape")
-        betas = np.clip(prng.normal(0.0, cfg.shape_sd, 10), -cfg.shape_clip, cfg.shape_clip)
+        betas = random_adult_betas(model, prng, cfg)
         euler, heading, pos = _person_motion(
             name, actions[p], p, t, seed, cfg, enters[p], entries[p],
             face_camera + _rng(seed, name, p, "face").uniform(-30, 30))
