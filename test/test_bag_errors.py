@@ -1,6 +1,7 @@
 """Unusable bags give one clear error: missing, empty, not MCAP, truncated at any byte, corrupt,
-or without the requested topic. The CLIs exit non-zero with one line naming the file and the
-problem, and leave no output file behind."""
+or without the requested topic. `open_bag` reads only the summary, so some damage shows when the
+data is read: each case here opens AND reads the bag. The CLIs exit non-zero with one line
+naming the file and the problem, and leave no output file behind."""
 from __future__ import annotations
 
 import os
@@ -48,9 +49,13 @@ def record_boundaries(data: bytes) -> list[int]:
     return offsets
 
 
+def _read_all(path: Path) -> int:
+    return sum(1 for _ in open_bag(path).messages(decode=None))
+
+
 def _expect_bag_error(path: Path, *words: str) -> str:
     with pytest.raises(BagError) as error:
-        open_bag(path)
+        _read_all(path)
     text = str(error.value)
     assert text.startswith(str(path)), text
     assert any(word in text for word in words), text
@@ -95,7 +100,21 @@ def test_a_flipped_byte_in_the_data_is_refused(small_bag, tmp_path):
     data[chunk + 120] ^= 0xFF
     bad = tmp_path / "flipped.mcap"
     bad.write_bytes(bytes(data))
+    # The summary is intact, so the file opens; reading the damaged chunk is refused.
+    assert open_bag(bad).count("/keypoints") == open_bag(small_bag).count("/keypoints")
     _expect_bag_error(bad, "corrupt")
+    with pytest.raises(BagError):
+        open_bag(bad, full_check=True)
+
+
+def test_a_corrupt_summary_is_refused_at_open(small_bag, tmp_path):
+    data = bytearray(small_bag.read_bytes())
+    (summary_start,) = struct.unpack_from("<Q", data, len(data) - 8 - 20)
+    data[summary_start + 12] ^= 0x01          # inside the first summary record
+    bad = tmp_path / "summary.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(BagError, match="summary section's CRC"):
+        open_bag(bad)
 
 
 def test_not_mcap_missing_empty_and_directory(tmp_path):
@@ -157,6 +176,20 @@ def test_replay_refuses_bad_bags_and_writes_nothing(small_bag, tmp_path, case):
     done = _run("mfpm_ros.bags.replay", str(path), "-o", str(out_dir / "fit.mcap"))
     _assert_one_clear_line(done, "mfpm_replay", path, word)
     assert list(out_dir.iterdir()) == []          # no output, no temporary file
+
+
+def test_replay_of_a_bag_corrupt_inside_writes_nothing(small_bag, tmp_path):
+    """Damage that open_bag cannot see (a chunk's bytes) stops the replay when it is read."""
+    data = bytearray(small_bag.read_bytes())
+    data[record_boundaries(bytes(data))[1] + 120] ^= 0xFF
+    bad = tmp_path / "in" / "flipped.mcap"
+    bad.parent.mkdir()
+    bad.write_bytes(bytes(data))
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    done = _run("mfpm_ros.bags.replay", str(bad), "-o", str(out_dir / "fit.mcap"))
+    _assert_one_clear_line(done, "mfpm_replay", bad, "corrupt")
+    assert list(out_dir.iterdir()) == []
 
 
 def test_replay_names_the_topics_a_bag_has(small_bag, tmp_path):

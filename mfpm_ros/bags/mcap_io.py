@@ -12,12 +12,13 @@ channel metadata `offered_qos_profiles` (YAML, Jazzy's string enums) and `topic_
     with BagWriter("out.mcap") as bag:
         bag.write("/keypoints", msg, log_time_ns, "std_msgs/msg/Float32MultiArray")
 
-    bag = open_bag("in.mcap")            # BagError for anything wrong with the file
+    bag = open_bag("in.mcap")            # reads the summary only: milliseconds for any size
     bag.require_topics(["/keypoints"])   # BagError listing the topics that are there
-    for m in bag.messages(["/keypoints"]):
+    for m in bag.messages(["/keypoints"]):   # chunk CRCs checked as the data is read
         m.topic, m.type_name, m.log_time_ns, m.msg, m.raw
 
-Every failure to read a file is one `BagError` whose message names the file and the problem.
+Every failure to read a file is one `BagError` whose message names the file and the problem:
+a missing, empty, cut or foreign file at `open_bag`, a corrupt chunk when it is read.
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ import importlib
 import io
 import os
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +36,8 @@ from mcap.exceptions import McapError
 
 from mfpm_ros.files import input_file_problem
 from mcap.reader import make_reader
-from mcap.records import Channel, Footer, Header, Message, Schema
+from mcap.opcode import Opcode
+from mcap.records import Channel, ChunkIndex, Footer, Header, Message, Schema, Statistics
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer as McapWriter
 
@@ -300,7 +303,8 @@ class BagMessage(NamedTuple):
 
 
 class Bag:
-    """A bag that `open_bag` has checked from its first to its last byte."""
+    """An opened bag: its topics, counts and time range (from the summary); `messages` reads
+    the data, checking each chunk's CRC as it goes."""
 
     def __init__(self, path: Path, header: Header, topics: dict[str, TopicInfo],
                  schemas: dict[str, str], start_ns: int, end_ns: int, message_count: int) -> None:
@@ -336,22 +340,34 @@ class Bag:
             self.require_topics(topics)
         decoders: dict[int, Any] = {}
         try:
-            with open(self.path, "rb") as stream:
-                reader = make_reader(stream, validate_crcs=True)
-                for schema, channel, message in reader.iter_messages(topics=topics,
-                                                                     log_time_order=True):
-                    type_name = schema.name if schema is not None else ""
-                    msg = None
-                    if decode is not None:
+            stream = open(self.path, "rb")
+        except OSError as error:
+            raise BagError(self.path, f"cannot be opened ({error.strerror})") from None
+        with stream:
+            records = make_reader(stream, validate_crcs=True).iter_messages(
+                topics=topics, log_time_order=True)
+            while True:
+                # The data is checked here, as it is read (open_bag read only the summary).
+                try:
+                    schema, channel, message = next(records)
+                except StopIteration:
+                    return
+                except Exception as error:  # noqa: BLE001 - a cut/corrupt chunk is one BagError
+                    raise BagError(self.path, f"is truncated or corrupt (unreadable data near "
+                                              f"byte {_tell(stream)}: {_describe(error)})") from None
+                type_name = schema.name if schema is not None else ""
+                msg = None
+                if decode is not None:
+                    try:
                         decoder = decoders.get(channel.id)
                         if decoder is None:
                             decoder = decoders[channel.id] = self._decoder(schema, channel, decode)
                         msg = decoder(message.data)
-                    yield BagMessage(channel.topic, type_name, message.log_time, msg, message.data)
-        except BagError:
-            raise
-        except (McapError, ValueError, struct.error, EOFError, KeyError) as error:
-            raise BagError(self.path, f"cannot be read: {_describe(error)}") from None
+                    except BagError:
+                        raise
+                    except (McapError, ValueError, struct.error, EOFError, KeyError) as error:
+                        raise BagError(self.path, f"cannot be read: {_describe(error)}") from None
+                yield BagMessage(channel.topic, type_name, message.log_time, msg, message.data)
 
     def _decoder(self, schema: Schema | None, channel: Channel, decode: str):
         if schema is None or channel.message_encoding != MESSAGE_ENCODING \
@@ -373,15 +389,29 @@ class Bag:
         return decoder
 
 
+def _tell(stream) -> str:
+    try:
+        return str(stream.tell())
+    except (OSError, ValueError):
+        return "?"
+
+
 def _describe(error: BaseException) -> str:
     text = str(error)
     return f"{type(error).__name__}: {text}" if text else type(error).__name__
 
 
-def open_bag(path: str | os.PathLike) -> Bag:
-    """Opens and validates a ROS 2 MCAP file, reading every record from the first to the last
-    byte (chunk CRCs included), so that a file cut at any byte is refused up front rather than
-    half-way through a replay. Raises BagError."""
+def open_bag(path: str | os.PathLike, *, full_check: bool = False) -> Bag:
+    """Opens a ROS 2 MCAP file from its summary section: the header, the footer and the summary
+    (schemas, channels, statistics, chunk indexes), a few kilobytes whatever the file's size.
+
+    What is checked here: the start and end markers (a file cut at any byte has lost its end
+    marker), the footer, the summary's CRC and that every chunk the index names lies inside the
+    data section. The data itself (chunk CRCs, decompression, records) is checked when it is
+    read: `Bag.messages` raises BagError("... is truncated or corrupt ...") at the first bad
+    chunk. A file without a summary or statistics (allowed by MCAP, though `ros2 bag record`
+    always writes them) is read from its first to its last byte instead, and so is every file
+    with `full_check=True`. Raises BagError."""
     path = Path(path)
     problem = input_file_problem(path, "MCAP file")
     if problem:
@@ -404,12 +434,75 @@ def open_bag(path: str | os.PathLike) -> Bag:
             raise BagError(path, f"is truncated or unfinished: no MCAP end marker after {size} "
                                  f"bytes (the writer was stopped before closing the file, or the "
                                  f"file was cut)")
+        if not full_check:
+            bag = _from_summary(path, stream, size)
+            if bag is not None:
+                return bag
         stream.seek(0)
         return _scan(path, stream, size)
 
 
+# A footer record: opcode (1), record length (8), summary start (8), summary offset start (8),
+# summary CRC (4).
+_FOOTER = struct.Struct("<BQQQI")
+
+
+def _from_summary(path: Path, stream, size: int) -> Bag | None:
+    """The Bag described by the file's summary section, None when the file has none (or no
+    statistics) and must be scanned. Raises BagError for a footer or summary that is wrong."""
+    footer_start = size - len(MCAP_MAGIC) - _FOOTER.size
+    header_end = len(MCAP_MAGIC) + 9
+    if footer_start < header_end:
+        raise BagError(path, f"is truncated or corrupt ({size} bytes: too short for an MCAP "
+                             f"header and footer)")
+    stream.seek(footer_start)
+    footer = stream.read(_FOOTER.size)
+    opcode, length, summary_start, _, summary_crc = _FOOTER.unpack(footer)
+    if opcode != Opcode.FOOTER or length != _FOOTER.size - 9:
+        raise BagError(path, f"is truncated or corrupt (no MCAP footer record before the end "
+                             f"marker, at byte {footer_start} of {size})")
+    if summary_start == 0:
+        return None
+    if not header_end <= summary_start <= footer_start:
+        raise BagError(path, f"is truncated or corrupt (the footer puts the summary at byte "
+                             f"{summary_start}, outside the file's {size} bytes)")
+    stream.seek(summary_start)
+    summary_bytes = stream.read(footer_start - summary_start)
+    # The CRC covers the summary and the footer up to the CRC field.
+    if summary_crc and zlib.crc32(footer[:-4], zlib.crc32(summary_bytes)) != summary_crc:
+        raise BagError(path, "is corrupt (the summary section's CRC does not match)")
+    try:
+        stream.seek(0)
+        header = next(StreamReader(stream, skip_magic=False).records)
+        stream.seek(summary_start)
+        records = list(StreamReader(stream, skip_magic=True).records)
+    except Exception as error:  # noqa: BLE001 - any parse failure of these few records
+        raise BagError(path, f"is truncated or corrupt (unreadable header or summary: "
+                             f"{_describe(error)})") from None
+    if not isinstance(header, Header):
+        raise BagError(path, "is corrupt (its first record is not an MCAP header)")
+    schemas = {r.id: r for r in records if isinstance(r, Schema)}
+    channels = {r.id: r for r in records if isinstance(r, Channel)}
+    statistics = next((r for r in records if isinstance(r, Statistics)), None)
+    if statistics is None:
+        return None
+    for index in (r for r in records if isinstance(r, ChunkIndex)):
+        if index.chunk_start_offset < header_end or \
+                index.chunk_start_offset + index.chunk_length > summary_start:
+            raise BagError(path, f"is corrupt (the index names a chunk at byte "
+                                 f"{index.chunk_start_offset}, outside the data section)")
+    unknown = set(statistics.channel_message_counts) - set(channels)
+    if unknown:
+        raise BagError(path, f"is corrupt (message counts for unknown channel(s) "
+                             f"{sorted(unknown)})")
+    return _bag(path, header, schemas, channels, statistics.channel_message_counts,
+                statistics.message_start_time, statistics.message_end_time,
+                statistics.message_count)
+
+
 def _scan(path: Path, stream, size: int) -> Bag:
-    """Reads all records; checks that the stream ends exactly at the footer's magic."""
+    """Reads every record from the first to the last byte (chunk CRCs included) and checks that
+    the stream ends exactly at the footer's magic."""
     header: Header | None = None
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -448,6 +541,11 @@ def _scan(path: Path, stream, size: int) -> Bag:
         make_reader(stream).get_summary()
     except Exception as error:  # noqa: BLE001
         raise BagError(path, f"has a corrupt summary section ({_describe(error)})") from None
+    return _bag(path, header, schemas, channels, counts, start_ns or 0, end_ns or 0, total)
+
+
+def _bag(path: Path, header: Header, schemas: dict[int, Schema], channels: dict[int, Channel],
+         counts: dict[int, int], start_ns: int, end_ns: int, total: int) -> Bag:
     topics: dict[str, TopicInfo] = {}
     texts: dict[str, str] = {}
     for channel_id, channel in channels.items():
@@ -460,7 +558,7 @@ def _scan(path: Path, stream, size: int) -> Bag:
         topics[channel.topic] = TopicInfo(channel.topic, type_name, count,
                                           channel.message_encoding,
                                           schema.encoding if schema is not None else "")
-    return Bag(path, header, topics, texts, start_ns or 0, end_ns or 0, total)
+    return Bag(path, header, topics, texts, start_ns, end_ns, total)
 
 
 def iter_messages(path: str | os.PathLike, topics: Iterable[str] | None = None, *,

@@ -1,7 +1,12 @@
-"""mfpm_replay: run a bag of 2D keypoints through the node's pipeline offline, write the outputs.
+"""mfpm_replay: run bags of 2D keypoints through the node's pipeline offline, write the outputs.
 
     mfpm_replay IN.mcap -o OUT.mcap [--input-topic /keypoints] [--input-type TYPE]
                 [--camera-info-topic /camera_info] [--model PATH] [--no-mesh] [--copy-input]
+    mfpm_replay IN... -o OUT_DIR [--jobs N | --ray ADDRESS] [--overwrite] [--json PATH]
+
+Many inputs (files, directories searched for *.mcap recursively, globs) are replayed in
+parallel by mfpm_ros.bags.fleet, each bag by `replay` below, into OUT_DIR under the same
+relative paths.
 
 A thin shell around mfpm_ros.ros.pipeline.Pipeline, the object the node runs (same adapters,
 tracker, optimiser and message builders): every keypoint and CameraInfo message is fed to it in
@@ -37,6 +42,9 @@ OUTPUT_TOPICS = {
 # time (plus one final message with the totals).
 DIAGNOSTICS_PERIOD_NS = 1_000_000_000
 MAX_REPORTED_REJECTS = 5
+# Fitters kept for `replay(reuse_model=True)`, by pipeline.fitter_key: a worker process that
+# replays many bags loads the model and builds the fitter once.
+_FITTERS: dict = {}
 
 
 @dataclass
@@ -80,9 +88,13 @@ def input_type_for(type_name: str) -> str | None:
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mfpm_replay", description="Fit every keypoint message of "
-                                "a bag with the node's pipeline and write the outputs to a bag.")
-    p.add_argument("bag", help="input .mcap file")
-    p.add_argument("-o", "--output", required=True, help="output .mcap file")
+                                "bags with the node's pipeline and write the outputs to bags.")
+    p.add_argument("inputs", nargs="+", metavar="IN",
+                   help="input .mcap file; or several, directories (every *.mcap inside, "
+                        "recursively) and globs")
+    p.add_argument("-o", "--output", required=True,
+                   help="output .mcap file for one input file; else a directory (one output per "
+                        "input, at its path relative to the directory or glob it came from)")
     p.add_argument("--input-topic", default="/keypoints")
     p.add_argument("--input-type", default=None,
                    help="input adapter (default: from the input topic's message type)")
@@ -93,15 +105,40 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-mesh", action="store_true", help="no mesh markers (joints and smpl only)")
     p.add_argument("--copy-input", action="store_true",
                    help="also copy every message of the input bag into the output")
+    many = p.add_argument_group("many inputs")
+    many.add_argument("--jobs", type=int, default=None, metavar="N",
+                      help="worker processes, each loading the model once and fitting with one "
+                           "torch thread (default: the number of cores)")
+    many.add_argument("--ray", default=None, metavar="ADDRESS",
+                      help="run one Ray task per bag on the cluster at ADDRESS ('auto': the "
+                           "running cluster, else a local instance of --jobs CPUs; 'local': a "
+                           "new local instance); needs pip install mfpm_ros[ray]")
+    many.add_argument("--overwrite", action="store_true",
+                      help="replay inputs whose complete output exists (default: skip them)")
+    p.add_argument("--json", default=None, metavar="PATH",
+                   help="also write the summary (one entry per bag) as JSON to PATH ('-': "
+                        "standard output, the table going to standard error)")
     return p
+
+
+def replay_options(args: argparse.Namespace) -> dict:
+    """`replay` keyword arguments from the command line (shared by one and many inputs)."""
+    return dict(input_topic=args.input_topic, input_type=args.input_type,
+                camera_info_topic=args.camera_info_topic or "/camera_info",
+                camera_info_required=args.camera_info_topic is not None, model=args.model,
+                mesh=not args.no_mesh, copy_input=args.copy_input)
 
 
 def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
            input_type: str | None = None, camera_info_topic: str | None = "/camera_info",
            camera_info_required: bool = False, model: str = "", mesh: bool = True,
-           copy_input: bool = False, progress: bool = False) -> ReplaySummary:
+           copy_input: bool = False, progress: bool = False, on_frame=None,
+           reuse_model: bool = False) -> ReplaySummary:
     """Replays `bag_path` into `output`. Raises BagError for the input bag, ValueError for a
-    bad option, ModelFileError for a bad model; nothing is left at `output` then."""
+    bad option, ModelFileError for a bad model; nothing is left at `output` then.
+
+    on_frame: called with no argument after each keypoint message (a progress count).
+    reuse_model: keep the fitter in this process for the next bag with the same settings."""
     from msg_adapters.inputs import INPUT_TYPES, AdapterError, message_type_name
 
     if Path(output).resolve() == Path(bag_path).resolve():
@@ -127,10 +164,13 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
                          f"{input_topic} in {bag_path} is {type_name}")
 
     # Imported only now: torch and the model load take seconds, a bad bag is refused at once.
-    from mfpm_ros.ros.pipeline import Pipeline, PipelineSettings
+    from mfpm_ros.ros.pipeline import Pipeline, PipelineSettings, fitter_key
 
-    pipeline = Pipeline(PipelineSettings(input_type=input_type, model_path=model,
-                                         publish_mesh=mesh))
+    settings = PipelineSettings(input_type=input_type, model_path=model, publish_mesh=mesh)
+    pipeline = Pipeline(settings, fitter=_FITTERS.get(fitter_key(settings)) if reuse_model
+                        else None)
+    if reuse_model:
+        _FITTERS[fitter_key(settings)] = pipeline.fitter
     summary = ReplaySummary(output=str(output))
     topics = sorted(bag.topics) if copy_input else [input_topic] + (
         [camera_info_topic] if camera_info_topic else [])
@@ -154,6 +194,8 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
                 continue
             summary.frames += 1
             bar.update(1)
+            if on_frame is not None:
+                on_frame()
             try:
                 out = pipeline.process(m.msg, m.log_time_ns)
             except AdapterError as error:
@@ -203,21 +245,37 @@ def _progress(total: int, enabled: bool):
     return tqdm(total=total, unit="frame", file=sys.stderr, dynamic_ncols=True, leave=False)
 
 
+def single_input(inputs: list[str]) -> bool:
+    """One input file (or one name that is neither a directory nor a glob): today's one-bag
+    replay, OUT being the output file."""
+    from mfpm_ros.bags.fleet import is_glob
+
+    if len(inputs) != 1:
+        return False
+    path = Path(inputs[0])
+    return path.is_file() or (not path.is_dir() and not is_glob(inputs[0]))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    if not single_input(args.inputs):
+        from mfpm_ros.bags.fleet import main_many
+
+        return main_many(args, replay_options(args))
+    bag = args.inputs[0]
     try:
-        summary = replay(args.bag, args.output, input_topic=args.input_topic,
-                         input_type=args.input_type,
-                         camera_info_topic=args.camera_info_topic or "/camera_info",
-                         camera_info_required=args.camera_info_topic is not None, model=args.model,
-                         mesh=not args.no_mesh, copy_input=args.copy_input, progress=True)
+        summary = replay(bag, args.output, **replay_options(args), progress=True)
     except (BagError, ValueError) as error:     # ModelFileError is a ValueError
         print(f"mfpm_replay: error: {error}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"mfpm_replay: interrupted; {args.output} not written", file=sys.stderr)
         return 130
-    print(summary.text())
+    print(summary.text(), file=sys.stderr if args.json == "-" else sys.stdout)
+    if args.json:
+        from mfpm_ros.bags.fleet import BagResult, write_json
+
+        write_json(args.json, [BagResult.from_summary(bag, bag, summary)], engine="single", workers=1)
     return 0
 
 

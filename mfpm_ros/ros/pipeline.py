@@ -74,6 +74,11 @@ class PipelineSettings:
 _MODEL_SETTINGS = ("model_path", "gmm_path", "device")
 
 
+def fitter_key(settings: PipelineSettings) -> tuple:
+    """What a Fitter built for `settings` depends on: equal keys, interchangeable fitters."""
+    return tuple(getattr(settings, name) for name in _MODEL_SETTINGS) + (repr(settings.fit_config()),)
+
+
 @dataclass
 class PipelineStats:
     frames_in: int = 0
@@ -124,7 +129,9 @@ class FrameOutput:
 class Pipeline:
     """Adapter -> tracker/optimiser -> message builders, with the counters the node reports."""
 
-    def __init__(self, settings: PipelineSettings) -> None:
+    def __init__(self, settings: PipelineSettings, fitter: Fitter | None = None) -> None:
+        """fitter: one built for settings with the same `fitter_key` (a process that replays
+        many bags loads the model once); None = load the model and build one."""
         settings.validate()
         self.settings = dataclasses.replace(settings)
         self.stats = PipelineStats()
@@ -132,13 +139,16 @@ class Pipeline:
         self._last_mesh_stamp_ns: int | None = None
         self._next_mesh_ns = 0.0
         self._rejected_at_last_report = 0
-        self._load_model()
+        self._load_model(fitter)
 
-    def _load_model(self) -> None:
+    def _load_model(self, fitter: Fitter | None = None) -> None:
         """Loads the body model and builds the fitter (ModelFileError names a bad file)."""
         s = self.settings
-        self.model = load_body_model(s.model_path or None, device=s.device)
-        self.fitter = Fitter(self.model, s.fit_config(), gmm_path=s.gmm_path or None, device=s.device)
+        if fitter is None:
+            model = load_body_model(s.model_path or None, device=s.device)
+            fitter = Fitter(model, s.fit_config(), gmm_path=s.gmm_path or None, device=s.device)
+        self.model = fitter.model
+        self.fitter = fitter
         self.tracker = Tracker(self.fitter)
         self.faces = np.asarray(self.model.faces)
 
