@@ -1,5 +1,14 @@
 """``mfpm_fit FRAME.json``: fit the body model to every person of one OpenPose JSON frame.
 
+``mfpm_fit IN... [-o DIR] [--track]``: many files and directories (every ``*.json`` directly
+inside, in name order, numbers by value) in one process, the model loaded once: one JSON
+object per input, as JSON Lines on standard output (``{"file": PATH, "people": [...]}``) or
+with ``-o DIR`` one file per input under its own name holding what a one-file run prints.
+``--track`` fits each directory (and the files named on the command line, in their order) as
+a video sequence at ``--fps`` through the tracker the node uses: warm starts from the previous
+frame and a ``track_id`` per person. A file that cannot be read gives ``{"file": PATH,
+"error": ...}`` (no file under ``-o``), the others go on, and the exit status is 2 at the end.
+
 Reads OpenPose's per-frame output (``{"people": [{"pose_keypoints_2d": [x, y, c, ...]}]}``),
 fits all people in one batch and prints ONE JSON object on standard output::
 
@@ -118,8 +127,18 @@ def infer_image_size(keypoints: np.ndarray) -> tuple[float, float] | None:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Fit the MFPM body model to the people "
-                                "of one OpenPose JSON frame; prints one JSON object.")
-    p.add_argument("frame", help="OpenPose per-frame JSON file")
+                                "of OpenPose JSON frames; prints one JSON object per frame.")
+    p.add_argument("inputs", nargs="+", metavar="IN",
+                   help="OpenPose per-frame JSON file(s), or directories of them (OpenPose's "
+                        "--write_json output)")
+    p.add_argument("-o", "--output", default=None, metavar="DIR",
+                   help="write one JSON file per input into DIR (same file name) instead of "
+                        "JSON Lines on standard output")
+    p.add_argument("--track", action="store_true",
+                   help="fit each directory as a video sequence through the tracker (warm "
+                        "starts, a track_id per person)")
+    p.add_argument("--fps", type=float, default=30.0,
+                   help="frame rate of a --track sequence (default 30)")
     p.add_argument("--layout", choices=("body25", "coco17", "coco18"), default=None,
                    help="keypoint layout (default: from the keypoint count)")
     p.add_argument("--width", type=float, help="image width, px")
@@ -136,7 +155,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _camera(args, keypoints: np.ndarray, path: Path):
+def _camera(args, keypoints: np.ndarray, path: Path, log=_log):
     from mfpm_ros.fitting import Camera
 
     for name in ("width", "height", "fx", "fy", "cx", "cy"):
@@ -151,8 +170,8 @@ def _camera(args, keypoints: np.ndarray, path: Path):
         if size is None:
             size = (1.0, 1.0)
         else:
-            _log(f"{path}: no --width/--height; assuming a {size[0]:.0f}x{size[1]:.0f} px image "
-                 "from the keypoints' extent (people centred)")
+            log(f"{path}: no --width/--height; assuming a {size[0]:.0f}x{size[1]:.0f} px image "
+                "from the keypoints' extent (people centred)")
         width, height = size
     else:
         width, height = args.width, args.height
@@ -160,7 +179,7 @@ def _camera(args, keypoints: np.ndarray, path: Path):
     if args.fy is not None:
         camera.fy = args.fy
     elif args.fx is None:
-        _log(f"no --fx; assuming a focal length of {camera.fx:.0f} px (the image diagonal)")
+        log(f"no --fx; assuming a focal length of {camera.fx:.0f} px (the image diagonal)")
     if args.cx is not None:
         camera.cx = args.cx
     if args.cy is not None:
@@ -168,11 +187,13 @@ def _camera(args, keypoints: np.ndarray, path: Path):
     return camera
 
 
-def _person_json(result) -> dict:
+def _person_json(result, tracked: bool = False) -> dict:
+    """One person's JSON object; tracked: with the tracker's ``track_id`` (None if not fitted)."""
     def arr(a):
         return np.asarray(a, dtype=np.float64).round(7).tolist()
 
-    return {
+    track = {"track_id": result.track_id} if tracked else {}
+    return {**track,
         "fitted": bool(result.fitted), "reason": result.reason,
         "betas": arr(result.betas), "global_orient": arr(result.global_orient),
         "body_pose": arr(result.body_pose), "transl": arr(result.transl),
@@ -183,22 +204,34 @@ def _person_json(result) -> dict:
     }
 
 
-def run(argv=None) -> int:
-    args = _parser().parse_args(argv)
-    path = Path(args.frame)
-    keypoints, layout = read_openpose(path, args.layout)
-    camera = _camera(args, keypoints, path)
-    from mfpm_ros.model.body_model import ModelFileError, load_body_model
+def _fitter(args):
+    """The Fitter the options ask for; ModelFileError names a bad model or GMM file."""
+    from mfpm_ros.model.body_model import load_body_model
     from mfpm_ros.fitting import FitConfig, Fitter
 
+    model = load_body_model(args.model)
+    return Fitter(model, FitConfig(use_head_term=not args.no_head,
+                                   use_orientation_term=not args.no_orientation),
+                  gmm_path=args.gmm)
+
+
+def run(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    if len(args.inputs) > 1 or Path(args.inputs[0]).is_dir() or args.output or args.track:
+        from mfpm_ros.tools.fit_many import run_many
+
+        return run_many(args)
+    path = Path(args.inputs[0])
+    keypoints, layout = read_openpose(path, args.layout)
+    camera = _camera(args, keypoints, path)
+    from mfpm_ros.model.body_model import ModelFileError
+
     try:
-        model = load_body_model(args.model)
-        fitter = Fitter(model, FitConfig(use_head_term=not args.no_head,
-                                         use_orientation_term=not args.no_orientation),
-                        gmm_path=args.gmm)
+        fitter = _fitter(args)
     except ModelFileError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 1
+    model = fitter.model
     _log(f"{path}: {len(keypoints)} people, layout {layout}, image {camera.width:.0f}x"
          f"{camera.height:.0f} px, focal {camera.fx:.0f} px, model {model.name}")
     results = fitter.fit(keypoints, layout, camera) if len(keypoints) else []
