@@ -31,6 +31,14 @@ def runtime_requirements() -> list[str]:
     return requirements
 
 
+def pinned(name: str) -> str:
+    """The pin of `name` in requirements.txt (extras use the versions the tests ran)."""
+    for line in (HERE / "requirements.txt").read_text().splitlines():
+        if re.match(rf"{re.escape(name)}\s*==", line.strip()):
+            return line.strip()
+    raise ValueError(f"{name} is not pinned in requirements.txt")
+
+
 setup(
     name=PACKAGE,
     version=package_version(),
@@ -47,7 +55,8 @@ setup(
         (f"share/{PACKAGE}/bags", glob("bags/*.mcap") + glob("bags/README.md")),
     ],
     install_requires=runtime_requirements(),
-    extras_require={"open-model-build": ["anny==0.6.2", "warp-lang==1.19.0"]},
+    extras_require={"open-model-build": [pinned("anny"), pinned("warp-lang")],
+                    "ray": [pinned("ray")]},
     python_requires=">=3.10",
     zip_safe=False,
     maintainer="mfpm_ros developers",

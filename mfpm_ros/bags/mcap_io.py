@@ -37,7 +37,8 @@ from mcap.exceptions import McapError
 from mfpm_ros.files import input_file_problem
 from mcap.reader import make_reader
 from mcap.opcode import Opcode
-from mcap.records import Channel, ChunkIndex, Footer, Header, Message, Schema, Statistics
+from mcap.data_stream import ReadDataStream
+from mcap.records import Channel, Footer, Header, Message, Schema, Statistics
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer as McapWriter
 
@@ -406,8 +407,7 @@ def open_bag(path: str | os.PathLike, *, full_check: bool = False) -> Bag:
     (schemas, channels, statistics, chunk indexes), a few kilobytes whatever the file's size.
 
     What is checked here: the start and end markers (a file cut at any byte has lost its end
-    marker), the footer, the summary's CRC and that every chunk the index names lies inside the
-    data section. The data itself (chunk CRCs, decompression, records) is checked when it is
+    marker), the footer and the summary's CRC. The data itself (chunk CRCs, decompression, records) is checked when it is
     read: `Bag.messages` raises BagError("... is truncated or corrupt ...") at the first bad
     chunk. A file without a summary or statistics (allowed by MCAP, though `ros2 bag record`
     always writes them) is read from its first to its last byte instead, and so is every file
@@ -447,6 +447,29 @@ def open_bag(path: str | os.PathLike, *, full_check: bool = False) -> Bag:
 _FOOTER = struct.Struct("<BQQQI")
 
 
+_SUMMARY_RECORDS = {Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
+                    Opcode.STATISTICS: Statistics}
+
+
+def _summary_records(data: bytes) -> list:
+    """The schemas, channels and statistics of a summary section; the rest (one chunk index
+    per chunk: thousands in a large bag) is stepped over, so opening does not grow with the
+    file. Raises McapError for a record that runs past the section."""
+    records, position = [], 0
+    while position < len(data):
+        if position + 9 > len(data):
+            raise McapError(f"summary record header cut at byte {position} of {len(data)}")
+        opcode, length = struct.unpack_from("<BQ", data, position)
+        end = position + 9 + length
+        if end > len(data):
+            raise McapError(f"summary record of {length} bytes runs past the section")
+        kind = _SUMMARY_RECORDS.get(opcode)
+        if kind is not None:
+            records.append(kind.read(ReadDataStream(io.BytesIO(data[position + 9:end]))))
+        position = end
+    return records
+
+
 def _from_summary(path: Path, stream, size: int) -> Bag | None:
     """The Bag described by the file's summary section, None when the file has none (or no
     statistics) and must be scanned. Raises BagError for a footer or summary that is wrong."""
@@ -474,8 +497,7 @@ def _from_summary(path: Path, stream, size: int) -> Bag | None:
     try:
         stream.seek(0)
         header = next(StreamReader(stream, skip_magic=False).records)
-        stream.seek(summary_start)
-        records = list(StreamReader(stream, skip_magic=True).records)
+        records = _summary_records(summary_bytes)
     except Exception as error:  # noqa: BLE001 - any parse failure of these few records
         raise BagError(path, f"is truncated or corrupt (unreadable header or summary: "
                              f"{_describe(error)})") from None
@@ -486,11 +508,6 @@ def _from_summary(path: Path, stream, size: int) -> Bag | None:
     statistics = next((r for r in records if isinstance(r, Statistics)), None)
     if statistics is None:
         return None
-    for index in (r for r in records if isinstance(r, ChunkIndex)):
-        if index.chunk_start_offset < header_end or \
-                index.chunk_start_offset + index.chunk_length > summary_start:
-            raise BagError(path, f"is corrupt (the index names a chunk at byte "
-                                 f"{index.chunk_start_offset}, outside the data section)")
     unknown = set(statistics.channel_message_counts) - set(channels)
     if unknown:
         raise BagError(path, f"is corrupt (message counts for unknown channel(s) "
