@@ -20,7 +20,7 @@ from fit_helpers import FRONT_POSE, WALK_POSE, detections, person_params
 from shared_data import shared_path
 from test_bag_errors import record_boundaries
 from mfpm_ros.bags.make_bag import make_bag
-from mfpm_ros.bags.mcap_io import message_class, open_bag
+from mfpm_ros.bags.mcap_io import open_bag
 from mfpm_ros.bags.replay import replay
 from mfpm_ros.tools import fit
 
@@ -108,27 +108,10 @@ def test_fit_track_keeps_track_ids_through_a_sequence(tmp_path):
 # --------------------------------------------------------------------------- mfpm_replay
 
 
-def _same_messages(reference: Path, output: Path) -> None:
-    """Message for message: the same topics, log times and order; each message the same bytes,
-    or (rclpy leaves CDR padding uninitialised) the same once decoded; /diagnostics without
-    its wall-clock fit latencies."""
-    ref = list(open_bag(reference).messages(decode=None))
-    got = list(open_bag(output).messages(decode=None))
-    assert [(m.topic, m.log_time_ns) for m in got] == [(m.topic, m.log_time_ns) for m in ref]
-    from rclpy.serialization import deserialize_message
-
-    for a, b in zip(ref, got):
-        if a.raw == b.raw:
-            continue
-        cls = message_class(a.type_name)
-        da, db = deserialize_message(a.raw, cls), deserialize_message(b.raw, cls)
-        if a.topic == "/diagnostics":
-            for msg in (da, db):
-                for status in msg.status:
-                    for kv in status.values:
-                        if "latency" in kv.key:
-                            kv.value = ""
-        assert da == db, (a.topic, a.log_time_ns)
+def _same_file(reference: Path, output: Path) -> None:
+    """Byte for byte: serialisation is deterministic and replay keeps wall-clock latencies out
+    of /diagnostics, so a worker's output is exactly the one-bag replay's."""
+    assert output.read_bytes() == reference.read_bytes(), output
 
 
 def _bag_names(root: Path) -> list[str]:
@@ -142,7 +125,8 @@ BAD = "robot3/corrupt.mcap"
 @pytest.fixture(scope="module")
 def bag_dir(tmp_path_factory):
     """Four small bags in subdirectories, one with a damaged chunk (it opens: the damage shows
-    when a worker reads it), and what a one-bag replay writes for each good one."""
+    when a worker reads it), and what a one-bag replay (`replay`, what `mfpm_replay IN -o OUT`
+    runs) writes for each good one."""
     root = tmp_path_factory.mktemp("fleet")
     bags = root / "bags"
     for i, name in enumerate(GOOD + [BAD]):
@@ -172,7 +156,7 @@ def test_replay_directory_pool_skip_and_overwrite(bag_dir, tmp_path):
     assert len(errors) == 1 and str(bags / BAD) in errors[0] and "corrupt" in errors[0], errors
     assert _bag_names(out) == GOOD                      # no output, no temporary file for it
     for name in GOOD:
-        _same_messages(references / name, out / name)
+        _same_file(references / name, out / name)
     rows = _results(tmp_path / "run1.json")
     assert {n: r["result"] for n, r in rows.items()} == {**{n: "ok" for n in GOOD}, BAD: "failed"}
     assert "corrupt" in rows[BAD]["reason"]
@@ -198,7 +182,7 @@ def test_replay_directory_pool_skip_and_overwrite(bag_dir, tmp_path):
     assert {n: rows[n]["result"] for n in GOOD} == {n: "ok" for n in GOOD}
     for name in GOOD:
         assert (out / name).stat().st_mtime_ns != stamps[name]
-        _same_messages(references / name, out / name)
+        _same_file(references / name, out / name)
 
 
 def test_replay_on_a_local_ray_instance(bag_dir, tmp_path):
@@ -215,7 +199,7 @@ def test_replay_on_a_local_ray_instance(bag_dir, tmp_path):
     assert rows[BAD]["result"] == "failed" and "corrupt" in rows[BAD]["reason"]
     assert _bag_names(out) == GOOD
     for name in GOOD:
-        _same_messages(references / name, out / name)
+        _same_file(references / name, out / name)
 
 
 def test_sigint_leaves_no_partial_output_and_no_worker(tmp_path):
