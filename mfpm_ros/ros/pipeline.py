@@ -70,8 +70,16 @@ class PipelineSettings:
                          use_orientation_term=self.use_orientation_term)
 
 
+# The /diagnostics figures measured with the wall clock.
+TIMING_KEYS = ("fit_latency_mean_ms", "fit_latency_p95_ms")
+
 # Settings whose change needs a new model / fitter rather than a new config.
 _MODEL_SETTINGS = ("model_path", "gmm_path", "device")
+
+
+def fitter_key(settings: PipelineSettings) -> tuple:
+    """What a Fitter built for `settings` depends on: equal keys, interchangeable fitters."""
+    return tuple(getattr(settings, name) for name in _MODEL_SETTINGS) + (repr(settings.fit_config()),)
 
 
 @dataclass
@@ -124,7 +132,9 @@ class FrameOutput:
 class Pipeline:
     """Adapter -> tracker/optimiser -> message builders, with the counters the node reports."""
 
-    def __init__(self, settings: PipelineSettings) -> None:
+    def __init__(self, settings: PipelineSettings, fitter: Fitter | None = None) -> None:
+        """fitter: one built for settings with the same `fitter_key` (a process that replays
+        many bags loads the model once); None = load the model and build one."""
         settings.validate()
         self.settings = dataclasses.replace(settings)
         self.stats = PipelineStats()
@@ -132,13 +142,16 @@ class Pipeline:
         self._last_mesh_stamp_ns: int | None = None
         self._next_mesh_ns = 0.0
         self._rejected_at_last_report = 0
-        self._load_model()
+        self._load_model(fitter)
 
-    def _load_model(self) -> None:
+    def _load_model(self, fitter: Fitter | None = None) -> None:
         """Loads the body model and builds the fitter (ModelFileError names a bad file)."""
         s = self.settings
-        self.model = load_body_model(s.model_path or None, device=s.device)
-        self.fitter = Fitter(self.model, s.fit_config(), gmm_path=s.gmm_path or None, device=s.device)
+        if fitter is None:
+            model = load_body_model(s.model_path or None, device=s.device)
+            fitter = Fitter(model, s.fit_config(), gmm_path=s.gmm_path or None, device=s.device)
+        self.model = fitter.model
+        self.fitter = fitter
         self.tracker = Tracker(self.fitter)
         self.faces = np.asarray(self.model.faces)
 
@@ -258,9 +271,14 @@ class Pipeline:
         kept_ids = [track_ids[i] for i in keep] if track_ids is not None else None
         return keypoints[keep], kept_ids
 
-    def diagnostics(self, stamp_ns: int):
-        """diagnostic_msgs/DiagnosticArray with the counters and the latest energies."""
+    def diagnostics(self, stamp_ns: int, *, timing: bool = True):
+        """diagnostic_msgs/DiagnosticArray with the counters and the latest energies.
+        timing=False leaves out the wall-clock fit latencies, the only figures that differ
+        between two runs over the same input (a replay's output is then reproducible)."""
         summary = self.stats.summary()
+        if not timing:
+            for key in TIMING_KEYS:
+                summary.pop(key)
         summary["model"] = self.model_name
         summary["input_type"] = self.settings.input_type
         warning = ""
