@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 
 from msg_adapters import outputs
-from msg_adapters.camera import intrinsics_from_camera_info
 from msg_adapters.frames import OPTICAL_FRAME
 from msg_adapters.inputs import INPUT_TYPES, AdapterError, to_frame
 from mfpm_ros.model.body_model import load_body_model
-from mfpm_ros.fitting import Camera, FitConfig, Fitter, Tracker
+from mfpm_ros.fitting import FitConfig, Fitter, Tracker
+from mfpm_ros.geometry import Camera, CameraInfoError
 
 LAYOUT_CHOICES = ("auto", "body25", "coco17", "coco18")
 DEVICE_CHOICES = ("cpu", "cuda")
@@ -83,6 +83,11 @@ TIMING_KEYS = ("fit_latency_mean_ms", "fit_latency_p95_ms")
 _MODEL_SETTINGS = ("model_path", "gmm_path", "device")
 
 
+def fitter_key(settings: PipelineSettings) -> tuple:
+    """What a Fitter built for `settings` depends on: equal keys, interchangeable fitters."""
+    return tuple(getattr(settings, name) for name in _MODEL_SETTINGS) + (repr(settings.fit_config()),)
+
+
 @dataclass
 class PipelineStats:
     frames_in: int = 0
@@ -133,23 +138,28 @@ class FrameOutput:
 class Pipeline:
     """Adapter -> tracker/optimiser -> message builders, with the counters the node reports."""
 
-    def __init__(self, settings: PipelineSettings) -> None:
+    def __init__(self, settings: PipelineSettings, fitter: Fitter | None = None) -> None:
+        """fitter: one built for settings with the same `fitter_key` (a process that replays
+        many bags loads the model once); None = load the model and build one."""
         settings.validate()
         self.settings = dataclasses.replace(settings)
         self.stats = PipelineStats()
-        self._camera_info = None        # Intrinsics from the latest CameraInfo, if any
+        self._camera_info: Camera | None = None    # from the latest CameraInfo, if any
         self._camera_info_frame = ""    # and its header's frame id
         self._shown_markers: set = set()  # (ns, id) on screen after the last MarkerArray
         self._last_mesh_stamp_ns: int | None = None
         self._next_mesh_ns = 0.0
         self._rejected_at_last_report = 0
-        self._load_model()
+        self._load_model(fitter)
 
-    def _load_model(self) -> None:
+    def _load_model(self, fitter: Fitter | None = None) -> None:
         """Loads the body model and builds the fitter (ModelFileError names a bad file)."""
         s = self.settings
-        self.model = load_body_model(s.model_path or None, device=s.device)
-        self.fitter = Fitter(self.model, s.fit_config(), gmm_path=s.gmm_path or None, device=s.device)
+        if fitter is None:
+            model = load_body_model(s.model_path or None, device=s.device)
+            fitter = Fitter(model, s.fit_config(), gmm_path=s.gmm_path or None, device=s.device)
+        self.model = fitter.model
+        self.fitter = fitter
         self.tracker = Tracker(self.fitter)
         self.faces = np.asarray(self.model.faces)
 
@@ -174,14 +184,16 @@ class Pipeline:
 
     def set_camera_info(self, msg) -> None:
         """Takes intrinsics and image size from a sensor_msgs/CameraInfo (AdapterError if bad)."""
-        self._camera_info = intrinsics_from_camera_info(msg)
+        try:
+            self._camera_info = Camera.from_camera_info(msg)
+        except CameraInfoError as error:
+            raise AdapterError(str(error)) from None
         header = getattr(msg, "header", None)
         self._camera_info_frame = str(getattr(header, "frame_id", "") or "")
 
     def camera(self) -> Camera:
         if self._camera_info is not None:
-            c = self._camera_info
-            return Camera(fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy, width=c.width, height=c.height)
+            return self._camera_info
         s = self.settings
         return Camera.from_image(s.image_width, s.image_height, s.focal_length_px)
 
