@@ -11,7 +11,9 @@ import array
 
 import numpy as np
 
-CAMERA_FRAME = "camera"
+# The optical frame's id (REP-103 `_optical` suffix; msg_adapters.frames puts `camera_link` and
+# `world` above it).
+CAMERA_FRAME = "camera_optical_frame"
 # yolo_ros only sends keypoints whose score passes its threshold (default 0.5).
 YOLO_KEYPOINT_THRESHOLD = 0.5
 
@@ -30,7 +32,8 @@ def _header(stamp_ns: int, frame_id: str):
 
 
 def camera_info_message(camera, stamp_ns: int, frame_id: str = CAMERA_FRAME):
-    """sensor_msgs/CameraInfo of a pinhole camera without distortion (synth.PinholeCamera)."""
+    """sensor_msgs/CameraInfo of a pinhole camera without distortion (any object with fx, fy,
+    cx, cy, width, height: mfpm_ros.geometry.Camera)."""
     from sensor_msgs.msg import CameraInfo
 
     k = [camera.fx, 0.0, camera.cx, 0.0, camera.fy, camera.cy, 0.0, 0.0, 1.0]

@@ -19,11 +19,14 @@ from mfpm_ros.bags.mcap_io import BagError, BagWriter, open_bag
 from mfpm_ros.bags.make_bag import (TOPIC_CAMERA_INFO, TOPIC_GT_JOINTS, TOPIC_GT_SMPL,
                                TOPIC_KEYPOINTS, make_bag)
 
+from bag_helpers import read_rosbags
+
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / "bags"
 # Committed bag -> the input type its /keypoints carries.
 COMMITTED = {
     "demo.mcap": "float32_multiarray",
+    "leave.mcap": "float32_multiarray",
     "yolo.mcap": "yolo",
     "hri_skeleton2d.mcap": "hri_skeleton2d",
     "openpose_ros.mcap": "openpose_ros",
@@ -62,15 +65,8 @@ def read_with_mcap(path: Path):
 
 def read_with_rosbags(path: Path):
     """{topic: [(log_time, decoded)]} and {topic: msgtype} via rosbags' AnyReader."""
-    from rosbags.highlevel import AnyReader
-
-    messages, types = defaultdict(list), {}
-    with AnyReader([path]) as reader:
-        for connection in reader.connections:
-            types[connection.topic] = connection.msgtype
-        for connection, timestamp, raw in reader.messages():
-            messages[connection.topic].append((timestamp, reader.deserialize(raw, connection.msgtype)))
-    return messages, types
+    messages, types, _ = read_rosbags(path)
+    return {topic: [(t, msg) for t, msg, _ in entries] for topic, entries in messages.items()}, types
 
 
 @pytest.fixture(scope="module", params=sorted(COMMITTED))
@@ -96,7 +92,14 @@ def test_committed_bag_reads_back_with_mcap(committed):
     path, input_type = committed
     profile, messages, summary = read_with_mcap(path)
     assert profile == "ros2"
-    assert set(messages) == {TOPIC_CAMERA_INFO, TOPIC_KEYPOINTS, TOPIC_GT_JOINTS, TOPIC_GT_SMPL}
+    assert set(messages) == {TOPIC_CAMERA_INFO, TOPIC_KEYPOINTS, TOPIC_GT_JOINTS, TOPIC_GT_SMPL,
+                             "/tf_static"}
+    # /tf_static first, once, at the first frame's time, latched like a static broadcaster's.
+    [(tf_time, tf_message)] = messages["/tf_static"]
+    assert tf_time == messages[TOPIC_CAMERA_INFO][0][0]
+    assert [t.child_frame_id for t in tf_message.transforms] == ["camera_link", "camera_optical_frame"]
+    tf_channel = next(c for c in summary.channels.values() if c.topic == "/tf_static")
+    assert "durability: transient_local" in tf_channel.metadata["offered_qos_profiles"]
     types = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
     assert types[TOPIC_KEYPOINTS] == message_type_name(input_type)
     for channel in summary.channels.values():
@@ -316,15 +319,13 @@ def test_writer_encodes_objects_dicts_and_bytes_alike(tmp_path):
         writer.write("/a", msg, 10, "std_msgs/Float32MultiArray")   # short type names accepted
         writer.write("/a", as_dict, 20)
         writer.write("/a", serialize_message(msg), 30)
-    with BagWriter(tmp_path / "d.mcap", deterministic=True) as writer:
-        writer.write("/a", msg, 10, "std_msgs/msg/Float32MultiArray")
     got = list(open_bag(path).messages())
     assert [m.log_time_ns for m in got] == [10, 20, 30]
     assert all(m.msg == msg and m.type_name == "std_msgs/msg/Float32MultiArray" for m in got)
-    # Same bytes, up to rclpy's uninitialised alignment padding (the deterministic writer
-    # zeroes it): equal length, equal decoded message.
+    # The object and the dict give the same bytes (padding zeroed by both encoders); rclpy's
+    # bytes, stored as given, have the same length and decode to the same message.
+    assert got[0].raw == got[1].raw
     assert len({len(m.raw) for m in got}) == 1
-    assert list(open_bag(tmp_path / "d.mcap").messages())[0].raw == got[1].raw
 
 
 def test_writer_leaves_nothing_behind_on_error(tmp_path):
@@ -373,8 +374,9 @@ def _readme_commands() -> dict[str, list[str]]:
     return commands
 
 
-def _numbers(msg) -> np.ndarray:
-    """Every number in a decoded message, flattened (field order), for a tolerant comparison."""
+def _numbers(msg, texts: list | None = None) -> np.ndarray:
+    """Every number in a decoded message, flattened (field order), for a tolerant comparison;
+    its strings (frame ids, labels) go to `texts`, to be compared exactly."""
     values = []
 
     def walk(value):
@@ -389,6 +391,8 @@ def _numbers(msg) -> np.ndarray:
                 walk(item)
         elif isinstance(value, (int, float)) and not isinstance(value, bool):
             values.append(float(value))
+        elif isinstance(value, str) and texts is not None:
+            texts.append(value)
     walk(msg)
     return np.asarray(values)
 
@@ -411,6 +415,8 @@ def test_readme_commands_remake_the_committed_bags(tmp_path):
                {t: i.message_count for t, i in new.topics.items()}, name
         for a, b in zip(old.messages(), new.messages()):
             assert (a.topic, a.log_time_ns) == (b.topic, b.log_time_ns), name
-            x, y = _numbers(a.msg), _numbers(b.msg)
+            texts_a, texts_b = [], []
+            x, y = _numbers(a.msg, texts_a), _numbers(b.msg, texts_b)
+            assert x.size > 0 and texts_a == texts_b, f"{name} {a.topic} at {a.log_time_ns}"
             assert x.shape == y.shape and np.allclose(x, y, rtol=1e-6, atol=1e-4), \
                 f"{name} {a.topic} at {a.log_time_ns}: regenerate with bags/README.md's command"

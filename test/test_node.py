@@ -25,7 +25,7 @@ from mfpm_ros.bench.metrics import pa_mpjpe
 from mfpm_ros.ros.processes import node_command
 from mfpm_ros.testing import RosProcess, wait_until
 from node_helpers import (CAMERA_PARAMETERS, NodeHandle, all_finite, float32_message,
-                          joints_array, malformed_float32_messages, marker_ids,
+                          joints_array, malformed_float32_messages, MARKER_ADD, marker_ids,
                           marker_namespaces, nan_float32_message, pose_array_message, sequence,
                           stamp_ns, started_nodes)
 
@@ -209,7 +209,8 @@ def test_two_people_keep_two_stable_tracks(nodes):
     assert all(frame_ids == ids[0] for frame_ids in ids), ids
     for ns in ("skeleton",):
         assert all(marker_ids(markers, ns) == ids[0] for _, _, markers in outputs)
-    colours = {(m.color.r, m.color.g, m.color.b) for m in outputs[0][2].markers if m.ns == "joints"}
+    colours = {(m.color.r, m.color.g, m.color.b) for m in outputs[0][2].markers
+               if m.ns == "joints" and m.action == MARKER_ADD}
     assert len(colours) == 2
     for frame, (joints, smpl, _) in zip(frames, outputs):
         assert len(joints.poses) == 50 and len(smpl.data) == 170
@@ -419,8 +420,13 @@ def test_bad_parameter_values_at_start_are_refused_with_a_reason(ros_domain, tmp
         "unknown type": ({"input_type": "csv"}, 2, "input_type 'csv' is not one of"),
         "corrupt model": ({"model_path": str(corrupt)}, 1, str(corrupt)),
     }
+    cases["mesh alpha"] = ({"mesh_alpha": 0.0}, 2, "out of range")
     if not torch.cuda.is_available():
         cases["cuda"] = ({"device": "cuda"}, 2, "not available")
+    from mfpm_ros.ros.parameters import tf2_msgs_problem
+
+    if tf2_msgs_problem():       # the PyPI wheels: no tf2_msgs, the static TF cannot be sent
+        cases["camera tf"] = ({"publish_camera_tf": True}, 2, "needs the tf2_msgs message package")
     results = _start_and_wait_exit(ros_domain, {
         key: node_command(parameters, namespace=f"/refused{i}") for i, (key, (parameters, _, _)) in enumerate(cases.items())})
     for key, (_, code, reason) in cases.items():

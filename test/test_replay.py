@@ -75,7 +75,7 @@ def test_one_output_per_frame_with_the_input_times(demo_replay):
     # Float32MultiArray has no header: the replay stamps a frame with its log time, as the
     # node stamps it on receipt.
     assert [f.stamp_ns for f in joints] == inputs
-    assert {m.msg.header.frame_id for m in result.messages(["/mfpm/joints"])} == {"camera"}
+    assert {m.msg.header.frame_id for m in result.messages(["/mfpm/joints"])} == {"camera_optical_frame"}
     # /diagnostics once a second of log time, plus the totals at the end.
     diagnostics = list(result.messages(["/diagnostics"]))
     assert len(diagnostics) >= 7
@@ -143,7 +143,8 @@ def test_output_reads_with_rosbags(demo_replay):
     assert types == {"/mfpm/joints": "geometry_msgs/msg/PoseArray",
                      "/mfpm/smpl": "std_msgs/msg/Float32MultiArray",
                      "/mfpm/markers": "visualization_msgs/msg/MarkerArray",
-                     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}
+                     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+                     "/tf_static": "tf2_msgs/msg/TFMessage"}     # copied from the input bag
     assert counts == Counter({t: i.message_count for t, i in open_bag(out).topics.items()})
 
 

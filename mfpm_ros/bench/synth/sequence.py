@@ -8,14 +8,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mfpm_ros.geometry import Camera
+from mfpm_ros.geometry.rotations import about_axis, euler_to_matrix, matrix_to_axis_angle
 from mfpm_ros.model.skeleton import JOINT_INDEX
 
 from .actions import ACTION_SPECS, DEFAULT_SECONDS, SETTINGS, canonical_name
 from .bodies import (_default_model, _dominant_joint_of_landmarks, _layout_names, _perturbed_model,
-                     _regressor)
-from .config import PinholeCamera, SceneConfig, SynthConfig
+                     _regressor, random_adult_betas)
+from .config import SceneConfig, SynthConfig
 from .corruption import _head_occlusion, _torso_occlusion, corrupt
-from .motion import _path, _rot, action_pose, euler_to_matrix, matrix_to_axis_angle
+from .motion import _path, action_pose
 
 HEAD_JOINT = JOINT_INDEX["head"]
 
@@ -47,12 +49,25 @@ class SynthSequence:
     layout: str
     rate_hz: float
     seed: int
-    camera: PinholeCamera
-    fit_camera: PinholeCamera
+    camera: Camera
+    fit_camera: Camera
     people: list[PersonInfo]
     frames: list[SynthFrame]
     faces: np.ndarray              # (F,3)
     _mesh: dict = field(default_factory=dict, repr=False)   # track_id -> (forward, params (T,...))
+    # World (y up, ground y = 0) -> camera rotation (3,3) and the camera centre (3,) in it.
+    camera_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    camera_centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @property
+    def camera_height_m(self) -> float:
+        """The camera's height above the ground."""
+        return float(self.camera_centre[1])
+
+    @property
+    def camera_pitch_rad(self) -> float:
+        """How far the optical axis points below the horizon (the camera has no roll)."""
+        return float(np.arcsin(np.clip(-self.camera_rotation[2, 1], -1.0, 1.0)))
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -111,15 +126,27 @@ def _smoothstep(x):
 
 def _person_motion(seq_name: str, action_name: str, person: int, t: np.ndarray, seed: int,
                    cfg: SynthConfig, enter_s: float, entry: np.ndarray | None,
-                   final_heading: float):
+                   final_heading: float, leave_s: float = 0.0, exit: np.ndarray | None = None):
     """Per-frame world motion of one person.
 
     Returns (euler (T,24,3) deg, heading (T,) deg, ground xz (T,2) m relative to its slot).
     ``entry`` (2,) xz start offset from the slot for a person who walks in (demo), else None;
-    such a person ends up facing ``final_heading`` deg.
+    such a person ends up facing ``final_heading`` deg. ``exit`` (2,): the person stands facing
+    ``final_heading`` until ``leave_s``, then turns and walks off to that offset (leave).
     """
     rng = _rng(seed, seq_name, person, "motion")
     action = ACTION_SPECS[action_name]
+    if exit is not None:
+        walk, _ = action_pose(ACTION_SPECS["Walking"], t, _rng(seed, seq_name, person, "walk"), cfg)
+        stay, _ = action_pose(action, t, rng, cfg)
+        w = _smoothstep((t - leave_s) / 1.0)
+        euler = (1 - w)[:, None, None] * stay + w[:, None, None] * walk
+        # From standing to a brisk walk (ease-in: 3 m in 2 s).
+        u = np.clip((t - leave_s) / 2.0, 0.0, 1.0)
+        pos = (u ** 2)[:, None] * exit[None]
+        walk_heading = np.degrees(np.arctan2(exit[0], exit[1]))
+        turn = (walk_heading - final_heading + 180.0) % 360.0 - 180.0
+        return euler, final_heading + w * turn, pos
     if entry is None:
         euler, _ = action_pose(action, t, rng, cfg)
         heading, pos = _path(action, t, rng)
@@ -163,7 +190,8 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     seconds = DEFAULT_SECONDS[name] if seconds is None else float(seconds)
     n_frames = max(1, int(round(seconds * rate_hz)))
     t = np.arange(n_frames) / rate_hz
-    demo = name == "demo"
+    leave = name == "leave"
+    demo = name == "demo" or leave     # leave: the demo's scene, person 2 walking out instead
     mismatch = setting == "mismatch"
     srng = _rng(seed, name, "scene")
     drawn_view = float(srng.uniform(0, 360))
@@ -179,7 +207,7 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     head_lm = np.isin(np.array(lm_names), ["nose", "left_eye", "right_eye", "left_ear", "right_ear"])
 
     # Camera: true intrinsics, and what the fitter is told.
-    cam = PinholeCamera(scene.focal_px, scene.focal_px, scene.width / 2.0, scene.height / 2.0,
+    cam = Camera(scene.focal_px, scene.focal_px, scene.width / 2.0, scene.height / 2.0,
                         scene.width, scene.height)
     fit_cam = cam
     if mismatch:
@@ -197,12 +225,19 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     R_cw, c_w = _camera_pose(srng, scene, view_deg, np.zeros(2), extent)
     across = R_cw[0][[0, 2]] / np.linalg.norm(R_cw[0][[0, 2]])       # image right, on the ground
     toward = -R_cw[2][[0, 2]] / np.linalg.norm(R_cw[2][[0, 2]])      # towards the camera
-    slots, enters, entries, actions = [], [], [], []
+    slots, enters, entries, actions, exits = [], [], [], [], []
     for p in range(people):
+        exits.append(None)
         if demo:
             actions.append("Walking" if p == 0 else "Chatting")
             if p == 0:
                 slots.append(np.zeros(2)); enters.append(0.0); entries.append(None)
+            elif leave:
+                # People beside the loop from the start; each walks out of the right image
+                # border, the first at 0.5 s, the others 1.5 s apart.
+                slots.append((2.3 + 0.9 * (p - 1)) * across + 0.5 * toward)
+                enters.append(0.0); entries.append(None)
+                exits[p] = (0.5 + 1.5 * (p - 1), across * 3.0 + srng.normal(0, 0.2, 2))
             else:
                 # Entrants stand to the right of the walking loop, walk in from outside the
                 # right image border (truncated keypoints on the way in).
@@ -222,11 +257,12 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     tb = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=dtype)
     for p in range(people):
         prng = _rng(seed, name, p, "shape")
-        betas = np.clip(prng.normal(0.0, cfg.shape_sd, 10), -cfg.shape_clip, cfg.shape_clip)
+        betas = random_adult_betas(model, prng, cfg)
+        leave_s, exit_xz = exits[p] if exits[p] is not None else (0.0, None)
         euler, heading, pos = _person_motion(
             name, actions[p], p, t, seed, cfg, enters[p], entries[p],
-            face_camera + _rng(seed, name, p, "face").uniform(-30, 30))
-        R_root = _rot(1, heading) @ euler_to_matrix(euler[:, 0])        # heading, then lean
+            face_camera + _rng(seed, name, p, "face").uniform(-30, 30), leave_s, exit_xz)
+        R_root = about_axis("y", np.radians(heading)) @ euler_to_matrix(euler[:, 0])  # heading, lean
         body_pose = matrix_to_axis_angle(euler_to_matrix(euler[:, 1:])).reshape(n_frames, 69)
         mrng = _rng(seed, name, p, "mismatch")
         pmodel = _perturbed_model(model, mrng, cfg.mismatch, betas) if mismatch else model
@@ -277,15 +313,14 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
             # is in it or on how many frames the sequence has.
             prng = _rng(seed, name, "corruption", setting, layout, i, p)
             pts = d["kp_c"][i]
-            uv = cam.project(pts)
-            in_front = pts[:, 2] > 0.05
-            clean = np.concatenate([np.nan_to_num(uv), in_front[:, None].astype(float)], 1)
+            in_front = cam.in_front(pts)          # behind the camera: missing, xy 0
+            uv = np.where(in_front[:, None], cam.project(pts), 0.0)
+            clean = np.concatenate([uv, in_front[:, None].astype(float)], 1)
             nose = d["j25_c"][i][0]
             occ = (_head_occlusion(names, d["head_fwd"][i], d["head_left"][i], -nose / np.linalg.norm(nose))
                    | _torso_occlusion(uv, pts[:, 2], names))
             det = corrupt(clean, occ, cam, names, prng, cfg.corruption)
-            inside = ((clean[:, 0] >= 0) & (clean[:, 0] < cam.width) & (clean[:, 1] >= 0)
-                      & (clean[:, 1] < cam.height) & in_front)
+            inside = cam.inside(clean) & in_front
             if inside.sum() < scene.min_visible:
                 continue
             tids.append(people_info[p].track_id)
@@ -301,4 +336,5 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     mesh = {pi.track_id: (d["kf"], d["smpl"]) for pi, d in zip(people_info, per_person)}
     return SynthSequence(name=name, setting=setting, layout=layout, rate_hz=float(rate_hz),
                          seed=int(seed), camera=cam, fit_camera=fit_cam, people=people_info,
-                         frames=frames, faces=np.asarray(model.faces, dtype=np.int64), _mesh=mesh)
+                         frames=frames, faces=np.asarray(model.faces, dtype=np.int64), _mesh=mesh,
+                         camera_rotation=R_cw, camera_centre=c_w)
