@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from mfpm_ros.testing import wait_until
-from node_helpers import (all_finite, float32_message, joints_array, malformed_float32_messages,
+from node_helpers import (MARKER_ADD, all_finite, float32_message, joints_array, malformed_float32_messages,
                           marker_ids, marker_namespaces, pose_array_message, process_rss_mb,
                           sequence, stamp_ns, started_nodes)
 
@@ -136,8 +136,10 @@ def test_overload_5x_with_drop_policy_latest(nodes, ros):
     before = node.wait_diagnostics(lambda v: int(v["frames_in"]) + int(v["dropped"]) >= 21)
     rss_start_mb = process_rss_mb(node.process.pid)
 
-    period_s = fit_period_s / 5.0
-    count = min(3000, max(150, int(8.0 / period_s)))         # about 8 s of overload
+    # The warm-up's mean includes its cold fits, so warm fits can be several times faster than
+    # it says; 2 ms between frames caps the rate at 500 Hz, above any warm fit's rate here.
+    period_s = min(fit_period_s / 5.0, 0.002)
+    count = min(3000, max(150, int(8.0 / period_s)))         # about 6-8 s of overload
     frames = _pose_frames(count, START_NS + 100_000_000_000, period_ns=int(period_s * 1e9))
     node.clear()
     started = time.monotonic()
@@ -146,7 +148,6 @@ def test_overload_5x_with_drop_policy_latest(nodes, ros):
         delay = started + (i + 1) * period_s - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-    out_when_all_sent = len(node.joints)
     last_stamp = stamp_ns(frames[-1].header)
     wait_until(lambda: node.joints and stamp_ns(node.joints[-1].header) == last_stamp, 60,
                "the newest frame's output")
@@ -156,10 +157,14 @@ def test_overload_5x_with_drop_policy_latest(nodes, ros):
     answered = [index[stamp_ns(j.header)] for j in node.joints]
     assert answered == sorted(set(answered)) and answered[-1] == count - 1
     assert len(answered) < count                     # it could not fit them all...
-    # No backlog: after the last frame went out, the frame being fitted and the newest one
-    # (plus one in transit). drop_policy none at this rate leaves ~80 % of the frames queued.
-    tail = len(answered) - out_when_all_sent
-    assert tail <= 3, (tail, len(answered), count)
+    # No backlog, counted in frames: each fit takes the newest frame, so consecutive outputs skip
+    # the frames that came in during a fit (about 4 at 5x); a queue drained in order (drop_policy
+    # none) answers adjacent frames. Counting the outputs still to come once the last frame was
+    # sent measured this process's own receive lag on a loaded machine, not the node's queue.
+    gaps = np.diff(answered)
+    adjacent = int(np.sum(gaps == 1))
+    assert adjacent <= len(gaps) // 2, (adjacent, len(gaps), answered[-12:])
+    assert np.median(gaps) >= 2, answered[-12:]
     after = node.wait_diagnostics(
         lambda v: int(v["frames_in"]) - int(before["frames_in"]) == len(answered)
         and int(v["frames_in"]) + int(v["dropped"]) - int(before["frames_in"]) - int(before["dropped"]) == count,
@@ -303,7 +308,8 @@ def test_a_set_of_changes_is_applied_between_two_frames(nodes):
 
     def state(joints, markers) -> str:
         """'old', 'new', or which settings were which, for one output frame."""
-        lifetimes = {round(m.lifetime.sec + m.lifetime.nanosec * 1e-9, 3) for m in markers.markers}
+        lifetimes = {round(m.lifetime.sec + m.lifetime.nanosec * 1e-9, 3) for m in markers.markers
+                     if m.action == MARKER_ADD}
         depth = float(np.mean(joints_array(joints)[:, 8, 2]))
         looks = {"people": {2: "old", 1: "new"}.get(len(joints.poses) // 25, "?"),
                  "lifetime": {(0.5,): "old", (1.5,): "new"}.get(tuple(sorted(lifetimes)), "?"),

@@ -10,7 +10,7 @@ import pytest
 from mfpm_ros.bench.metrics import pa_mpjpe
 from mfpm_ros.ros.pipeline import Pipeline, PipelineSettings
 from msg_adapters.inputs import AdapterError
-from node_helpers import CAMERA_PARAMETERS, float32_message, joints_array, pose_array_message, sequence
+from node_helpers import CAMERA_PARAMETERS, MARKER_ADD, float32_message, joints_array, pose_array_message, sequence
 
 FRAME_NS = 1_000_000_000 // 30         # 30 Hz
 LAYOUT_PA_BOUND_MM = {"body25": 70.0, "coco17": 235.0, "coco18": 235.0}
@@ -70,8 +70,9 @@ def test_mesh_after_a_stamp_goes_backwards_and_lifetimes(mesh_pipeline):
     [again] = run(mesh_pipeline, [start - 10 * FRAME_NS])
     assert has_mesh(again)
     # Joints and skeleton live marker_lifetime_s; the mesh two mesh periods (it is replaced
-    # only every period, and must not flicker off in between).
-    for marker in markers(again):
+    # only every period, and must not flicker off in between). The restarted track's old markers
+    # go out as DELETEs (lifetime 0) in the same array; only what is drawn has a lifetime.
+    for marker in (m for m in markers(again) if m.action == MARKER_ADD):
         expected = 0.2 if marker.ns == "mesh" else 0.1
         assert lifetime_s(marker) == pytest.approx(expected), marker.ns
 

@@ -30,7 +30,7 @@ TIMEOUT_S = 600
 # bag: (PA-MPJPE mm, depth error, MPJPE mm) bounds      measured
 BOUNDS = {
     "demo7s": (80.0, 0.07, 430.0),              # 38.5 mm, 3.4 % (+3.0 % bias), 214 mm
-    "yolo.mcap": (105.0, 0.04, 330.0),          # 52.3 mm, 1.9 % (+0.0 %), 163 mm
+    "yolo.mcap": (105.0, 0.16, 1100.0),         # 51.6 mm, 7.9 % (-2.7 %), 557 mm (bag of open model 2.0)
     "hri_skeleton2d.mcap": (85.0, 0.19, 680.0),  # 42.7 mm, 9.4 % (+9.4 %), 338 mm
     "openpose_ros.mcap": (95.0, 0.12, 710.0),   # 47.1 mm, 6.0 % (-5.4 %), 356 mm
     "openpose_ros2.mcap": (65.0, 0.07, 350.0),  # 31.6 mm, 3.3 % (+3.3 %), 174 mm

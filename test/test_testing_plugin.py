@@ -112,7 +112,10 @@ def test_without_rclpy_the_plugin_costs_nothing_and_a_fixture_says_what_to_insta
     output = done.stdout + done.stderr
     assert done.returncode == 1, output
     assert "1 passed, 1 error" in output, output
-    assert output.count(RCLPY_MISSING) == 1, output       # one message, once
+    # One message, once, in the error report; -rA's summary line repeats it only when the
+    # terminal is wide enough not to cut it, so the summary is not counted.
+    report = output.split("short test summary info")[0]
+    assert report.count(RCLPY_MISSING) == 1, output
     assert "Traceback" not in output, output
 
     # Importing the plugin and the API loads neither ROS nor the heavy libraries.
