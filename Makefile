@@ -36,7 +36,8 @@ bench-quick: venv
 	$(PY) -m mfpm_ros.bench.cli --quick --setting both --json out/bench-quick.json --plots out/bench-quick
 
 node-bench: venv
-	$(PY) -m mfpm_ros.bench.node_bench
+	$(PY) -m mfpm_ros.bench.node_bench --people 1 --json out/node-bench-1.json
+	$(PY) -m mfpm_ros.bench.node_bench --people 2 --json out/node-bench-2.json
 
 soak: venv
 	$(PY) -m mfpm_ros.bags.soak --minutes $(or $(MINUTES),30)

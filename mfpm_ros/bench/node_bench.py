@@ -1,10 +1,12 @@
 """mfpm_node_bench (`make node-bench`): mfpm_node end to end through DDS.
 
-    python -m mfpm_ros.bench.node_bench [--minutes 5] [--rate 30] [--cores 2] [--json FILE]
+    python -m mfpm_ros.bench.node_bench [--people 1] [--minutes 5] [--rate 30] [--cores 2]
+                                        [--json FILE]
 
-Starts mfpm_node as a separate process (drop_policy none, one person, mesh at 10 Hz) on a
-private localhost-only ROS domain, publishes synthetic keypoints of one person (mfpm_ros.bench.synth,
-with detector noise) and listens to ~/joints and ~/markers. Prints (no pass/fail):
+Starts mfpm_node as a separate process (drop_policy none, mesh at 10 Hz) on a private
+localhost-only ROS domain, publishes synthetic keypoints of ``--people`` people walking side by
+side (mfpm_ros.bench.synth, with detector noise) and listens to ~/joints and ~/markers. Prints
+(no pass/fail):
 
 1. capacity: the highest rate the node sustains with drop_policy none, measured with a few
    frames in flight (a new frame is published whenever one comes back, so no queue builds up);
@@ -12,9 +14,11 @@ with detector noise) and listens to ~/joints and ~/markers. Prints (no pass/fail
    message arriving here (p50/p95/p99/max), the mesh rate, and the node's resident memory
    (psutil) sampled over time.
 
-The issue's targets (2 cores, one person, mesh at 10 Hz): >= 30 Hz sustained, p50 <= 30 ms,
-RSS <= 1.5 GB after 5 minutes. With --cores N (default 2) the node and this script are pinned
-to N CPUs so a bigger machine reports 2-core figures.
+Targets (2 cores, mesh at 10 Hz, 30 Hz in, drop_policy none, 5 minutes): 30 Hz out with no
+growing queue; latency node receipt -> ~/joints p50 <= 20 ms for one person, p50 <= 40 ms and
+p95 <= 100 ms for two; RSS <= 1.5 GB. With --cores N (default 2) the node and this script are
+pinned to N CPUs so a bigger machine reports 2-core figures. ``make node-bench`` runs one and
+two people.
 """
 from __future__ import annotations
 
@@ -38,6 +42,7 @@ WINDOW = 3                      # frames in flight during the capacity phase
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mfpm_node_bench", description=__doc__.split("\n\n")[0])
+    p.add_argument("--people", type=int, default=1, help="people in every frame (default 1)")
     p.add_argument("--minutes", type=float, default=5.0, help="length of the steady run (default 5)")
     p.add_argument("--rate", type=float, default=30.0,
                    help="input rate of the steady run, Hz (default 30)")
@@ -64,8 +69,12 @@ class Bench:
         self.domain = 150 + os.getpid() % 80          # away from the tests' 1..101
         os.environ.update(ROS_DOMAIN_ID=str(self.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
         os.environ.pop("ROS_LOCALHOST_ONLY", None)
-        seq = make_sequence("Walking", people=1, seconds=10.0, rate_hz=30.0, seed=5, view_deg=30.0)
-        self.keypoints = [f.keypoints for f in seq.frames]
+        seq = make_sequence("Walking", people=args.people, seconds=10.0, rate_hz=30.0, seed=5,
+                            view_deg=30.0)
+        # every frame with all of them in view (a walking loop can leave the image briefly)
+        self.keypoints = [f.keypoints for f in seq.frames if len(f.keypoints) == args.people]
+        if not self.keypoints:
+            raise RuntimeError(f"no frame of the synthetic walk shows all {args.people} people")
 
         self.log = tempfile.NamedTemporaryFile(prefix="mfpm_node_bench_", suffix=".log", delete=False)
         command = [sys.executable, "-m", "mfpm_ros.ros.node", "--ros-args",
@@ -245,6 +254,10 @@ class Bench:
                                      (("p50", 50), ("p95", 95), ("max", 100))},
             "latency_last_minute_p50_ms": float(np.percentile(
                 latency_ms[np.asarray(published) >= publish_end - 60.0], 50)),
+            "receipt_to_joints_first_minute_p50_ms": float(np.percentile(
+                in_node_ms[np.asarray(published) < started + 60.0], 50)),
+            "receipt_to_joints_last_minute_p50_ms": float(np.percentile(
+                in_node_ms[np.asarray(published) >= publish_end - 60.0], 50)),
             "mesh_rate_hz": len(meshes) / duration if duration > 0 else 0.0,
             "rss_mb": rss,
             # The node's own figures (its fit time per frame, recent frames; drops must be 0).
@@ -275,7 +288,8 @@ def _report(results: dict) -> str:
     steady = results["steady"]
     lat = steady["latency_ms"]
     lines = [
-        f"mfpm_node bench: {results['cpus']} CPU(s) {results['cpu_list']}, one person, "
+        f"mfpm_node bench: {results['cpus']} CPU(s) {results['cpu_list']}, "
+        f"{results['people']} {'person' if results['people'] == 1 else 'people'}, "
         f"input {results['input_type']}, drop_policy none, mesh_rate_hz {results['mesh_rate_hz']}",
     ]
     if results.get("capacity_hz") is not None:
@@ -285,13 +299,18 @@ def _report(results: dict) -> str:
         f"  steady run: {steady['frames']} frames at {steady['input_rate_hz']:.1f} Hz in, "
         f"{steady['output_rate_hz']:.1f} Hz out, mesh {steady['mesh_rate_hz']:.1f} Hz",
         f"  latency publish -> ~/joints: p50 {lat['p50']:.1f} ms, p95 {lat['p95']:.1f} ms, "
-        f"p99 {lat['p99']:.1f} ms, max {lat['max']:.1f} ms   target p50 <= 30 ms"
+        f"p99 {lat['p99']:.1f} ms, max {lat['max']:.1f} ms"
         f"  (last minute p50 {steady['latency_last_minute_p50_ms']:.1f} ms)",
         "  of which publish -> node receipt: p50 {p50:.1f} p95 {p95:.1f} max {max:.1f} ms".format(
             **steady["publish_to_receipt_ms"]) if results["input_type"] == "float32_multiarray" else
         "  (split needs float32_multiarray input)",
         "           receipt -> ~/joints here: p50 {p50:.1f} p95 {p95:.1f} max {max:.1f} ms".format(
-            **steady["receipt_to_joints_ms"]) if results["input_type"] == "float32_multiarray" else "",
+            **steady["receipt_to_joints_ms"]) + ("   target p50 <= 20 ms" if results["people"] == 1
+                                                 else "   target p50 <= 40 ms, p95 <= 100 ms")
+        if results["input_type"] == "float32_multiarray" else "",
+        f"  queue: node receipt -> ~/joints p50 in the first minute "
+        f"{steady['receipt_to_joints_first_minute_p50_ms']:.1f} ms, last minute "
+        f"{steady['receipt_to_joints_last_minute_p50_ms']:.1f} ms (a growing queue shows as a rise)",
         "  node resident memory (MB) over time (s): " + ", ".join(
             f"{t:.0f}s {mb:.0f}" for t, mb in steady["rss_mb"]),
         f"  node's own report: fit mean {steady['node_fit_ms']['mean']} ms, p95 "
@@ -310,6 +329,7 @@ def main(argv: list[str] | None = None) -> int:
         capacity = bench.capacity(args.capacity_seconds) if args.capacity_seconds > 0 else None
         steady = bench.steady(args.rate, args.minutes)
         results = {"cpus": len(bench.cpus), "cpu_list": bench.cpus, "input_type": args.input_type,
+                   "people": args.people,
                    "mesh_rate_hz": args.mesh_rate, "capacity_hz": capacity, "steady": steady,
                    "minutes": args.minutes}
         print(_report(results))

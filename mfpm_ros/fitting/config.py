@@ -218,6 +218,10 @@ class TrackerConfig:
     # track's 2D torso height, must be below this to continue a track [measured].
     association_max_rel_dist: float = 0.5
     warm_start: bool = True
+    # A warm fit starts from the track's last fit moved on at its last velocity (rotations
+    # composed, translation linear), scaled by this gain (0 = start from the last fit); the
+    # temporal term then pulls towards that prediction [measured: see the README's benchmark].
+    velocity_gain: float = 1.0
     max_tracks: int = 64
 
 

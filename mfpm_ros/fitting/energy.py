@@ -8,7 +8,7 @@ solver evaluates (S, B) stacks of parameter samples at once).
 Image errors are in reference pixels (see ``config.py``): ``scale = reference_height_px /
 image_height`` multiplies pixel differences before they enter a term.
 
-Derivatives: a term given the derivative of its input (``d_projected_px (..., N, 2, n)``:
+Derivatives: a term given the derivative of its input (e.g. ``d_projected_px (..., N, 2, n)``,
 the input's change per unit change of each of n parameters) also returns its Jacobian
 (..., m, n), written beside the residual so the two cannot drift apart (the solver's exact
 Jacobians; ``test/test_jacobians.py`` checks them against finite differences).
@@ -39,28 +39,20 @@ def gmof_residuals(error: Tensor, weight: Tensor, sigma: float, d_error: Tensor 
     return residuals, jacobian
 
 
-def joint_residuals(projected_px: Tensor, target_px: Tensor, weight: Tensor, scale: float,
-                    sigma: float, d_projected_px: Tensor | None = None):
-    """E_B, the joint term [paper eq. 3, SMPLify]: ``sum_i w_i rho(|Pi(J M)_i - B_i|)``.
+def keypoint_residuals(projected_px: Tensor, target_px: Tensor, confidence: Tensor, scale: float,
+                       sigma: float, d_projected_px: Tensor | None = None):
+    """The data terms per keypoint [paper eq. 3-5]: ``E_B = sum_i c_i rho(|Pi(J M)_i - B_i|)``
+    over the body keypoints and ``E_H = sum_j gamma_j rho(|Pi(M_j) - H_j|)`` over the head
+    points with ``gamma_j = head_weight c_j``, i.e. sqrt(head_weight) times these residuals.
 
     projected_px (..., N, 2) model keypoints in the image, target_px (..., N, 2) detections,
-    weight (..., N) confidences (0 = ignore), scale: px -> reference px. -> (..., 2N), and with
-    ``d_projected_px`` (..., N, 2, n) also the Jacobian (..., 2N, n).
+    confidence (..., N) (0 = ignore), scale: px -> reference px -> (..., N, 2); with
+    ``d_projected_px`` (..., N, 2, n) also the Jacobian (..., N, 2, n).
     """
     error = (projected_px - target_px) * scale
     if d_projected_px is None:
-        return gmof_residuals(error, weight, sigma).flatten(-2)
-    residuals, jacobian = gmof_residuals(error, weight, sigma, scale * d_projected_px)
-    return residuals.flatten(-2), jacobian.flatten(-3, -2)
-
-
-def head_residuals(projected_px: Tensor, target_px: Tensor, confidence: Tensor, scale: float,
-                   sigma: float, head_weight: float, d_projected_px: Tensor | None = None):
-    """E_H, the head term [paper eq. 5]: ``sum_j gamma_j rho(|Pi(M_j) - H_j|)`` over the five
-    head points (nose, eyes, ears; mesh landmarks), ``gamma_j = head_weight * confidence_j``
-    (higher when the point is clearly visible). Shapes as :func:`joint_residuals`."""
-    return joint_residuals(projected_px, target_px, head_weight * confidence, scale, sigma,
-                           d_projected_px)
+        return gmof_residuals(error, confidence, sigma)
+    return gmof_residuals(error, confidence, sigma, scale * d_projected_px)
 
 
 def orientation_energy(projected_px: Tensor, target_px: Tensor, weight: Tensor, scale: float

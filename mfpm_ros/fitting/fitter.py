@@ -103,17 +103,6 @@ class LayoutInfo:
     shoulder_width: float            # m, 3D, neutral pose
     hip_width: float
     torso_height: float              # mid-shoulders to mid-hips
-    _regressors: dict = field(default_factory=dict, repr=False)
-
-    def regressor_rows(self, rows: tuple[int, ...]) -> tuple[torch.Tensor, bool]:
-        """The regressor of keypoints ``rows`` and whether any of them uses a landmark: (k,
-        24+L) when one does, else (k, 24) (the joints alone). Cached per row set."""
-        if rows not in self._regressors:
-            regressor = self.regressor[list(rows)]
-            needs_landmarks = bool(regressor[:, 24:].abs().sum() > 0) if rows else False
-            self._regressors[rows] = (regressor if needs_landmarks else regressor[:, :24],
-                                      needs_landmarks)
-        return self._regressors[rows]
 
 
 def _model_as_float64(model: BodyModel, device) -> BodyModel:

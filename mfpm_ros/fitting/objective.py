@@ -13,6 +13,7 @@ an (S*B)-row batch.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -81,7 +82,8 @@ class TermsAt:
             self.columns[free, torch.arange(len(free))] = 1.0
         self._fwd = fwd
         self._kinematic = None
-        self._uv: dict = {}
+        self._uv = None
+        self._keypoint = None
 
     def per_person(self, value: Tensor) -> Tensor:
         """Per-person data of the whole batch (B, ...) -> the rows of ``idx``."""
@@ -111,61 +113,79 @@ class TermsAt:
                                landmarks.index_select(-1, self.free))
         return self._kinematic
 
-    def projected(self, rows: Tensor):
-        """(S, B, k, 2) px: the layout's keypoints ``rows`` (k,) of the model, in the image;
-        with ``free`` the pair (that, its Jacobian (S, B, k, 2, n))."""
-        key = tuple(rows.tolist())
-        if key not in self._uv:
-            regressor, needs_landmarks = self.info.regressor_rows(key)
+    def projected(self, rows: Tensor | None):
+        """(S, B, k, 2) px: the layout's keypoints ``rows`` (k,) of the model (None: all K), in
+        the image; with ``free`` the pair (that, its Jacobian (S, B, k, 2, n)). All keypoints
+        are projected once, in one product with the regressor; a caller takes its rows."""
+        if self._uv is None:
             fwd = self.forward
-            points = torch.cat([fwd.joints, fwd.landmarks], 1) if needs_landmarks else fwd.joints
             S, B = self.p.shape[:2]
-            keypoints = regressor @ points                                   # (SB,k,3)
+            regressor = self.info.regressor
+            keypoints = regressor @ torch.cat([fwd.joints, fwd.landmarks], 1)   # (SB,K,3)
             uv = self.camera.project(keypoints).view(S, B, -1, 2)
             if self.free is None:
-                self._uv[key] = uv
+                self._uv = uv
             else:
                 d_joints, d_landmarks = self._kinematics()
-                d_points = torch.cat([d_joints, d_landmarks], 1) if needs_landmarks else d_joints
                 n = len(self.free)
-                d_keypoints = (regressor @ d_points.flatten(2)).view(S * B, -1, 3, n)
-                d_uv = self.camera.project_derivative(keypoints, d_keypoints)   # (SB,k,2,n)
-                self._uv[key] = (uv, d_uv.view(S, B, -1, 2, n))
-        return self._uv[key]
+                d_points = torch.cat([d_joints, d_landmarks], 1).flatten(2)     # (SB,24+L,3n)
+                d_keypoints = (regressor @ d_points).view(S * B, -1, 3, n)
+                d_uv = self.camera.project_derivative(keypoints, d_keypoints)   # (SB,K,2,n)
+                self._uv = (uv, d_uv.view(S, B, -1, 2, n))
+        if rows is None:
+            return self._uv
+        if self.free is None:
+            return self._uv.index_select(2, rows)
+        return self._uv[0].index_select(2, rows), self._uv[1].index_select(2, rows)
 
     def _diagonal(self, derivative: Tensor, params) -> Tensor:
         """The Jacobian (S, B, m, n) of residuals whose i-th entry depends on parameter
         ``params[i]`` alone, with ``derivative`` (S, B, m) d r_i / d p_params[i]."""
         return derivative.unsqueeze(-1) * self.columns[params]
 
-    def _image_term(self, name: str, rows: Tensor, residuals) -> Energy:
-        """A term of keypoints ``rows``: ``residuals(uv, target, confidence[, d_uv])``."""
+    def _keypoint_residuals(self):
+        """E_B's residuals of every keypoint of the layout, (S, B, K, 2) (and their Jacobian
+        (S, B, K, 2, n) with ``free``), computed once; the image terms take their rows."""
+        if self._keypoint is None:
+            t, uv = self.targets, self.projected(None)
+            if self.free is None:
+                self._keypoint = (E.keypoint_residuals(uv, t.target, t.weight, self.scale,
+                                                       self.sigma), None)
+            else:
+                self._keypoint = E.keypoint_residuals(uv[0], t.target, t.weight, self.scale,
+                                                      self.sigma, uv[1])
+        return self._keypoint
+
+    def _image_term(self, name: str, rows: Tensor, weight: float = 1.0) -> Energy:
+        """The Geman-McClure term of the keypoints ``rows``, each residual times sqrt(weight)
+        (an energy weight)."""
         if len(rows) == 0:
             return Energy()
-        t = self.targets
-        uv = self.projected(rows)
-        if self.free is None:
-            return Energy.term(name, residuals(uv, t.target[:, rows], t.weight[:, rows]))
-        return Energy.term(name, residuals(uv[0], t.target[:, rows], t.weight[:, rows], uv[1]))
+        residuals, jacobian = self._keypoint_residuals()
+        scale = math.sqrt(weight)
+        residuals = residuals.index_select(2, rows).flatten(-2)
+        if jacobian is not None:
+            jacobian = jacobian.index_select(2, rows).flatten(-3, -2)
+            if weight != 1.0:
+                jacobian = scale * jacobian
+        return Energy.term(name, residuals if weight == 1.0 else scale * residuals, jacobian)
 
     # --- data terms ----------------------------------------------------------------------------
 
     def E_B(self) -> Energy:  # noqa: N802 - the paper's symbols
-        """E_B, the joint term over the body keypoints (every keypoint but the head points)."""
-        return self._image_term("joints", self.info.body_rows_t, self._joints)
+        """E_B, the joint term [paper eq. 3]: ``sum_i c_i rho(|Pi(J M)_i - B_i|)`` over the body
+        keypoints (every keypoint but the head points), c_i the detection's confidence."""
+        return self._image_term("joints", self.info.body_rows_t)
 
     def E_torso(self) -> Energy:  # noqa: N802
         """E_B over the four torso keypoints only (stage 1)."""
-        return self._image_term("torso", self.info.torso_rows_t, self._joints)
-
-    def _joints(self, uv, target, weight, d_uv=None):
-        return E.joint_residuals(uv, target, weight, self.scale, self.sigma, d_uv)
+        return self._image_term("torso", self.info.torso_rows_t)
 
     def E_H(self, weight: float) -> Energy:  # noqa: N802
-        """E_H, the head term over the head points, gamma_j = weight * confidence_j."""
-        def head(uv, target, confidence, d_uv=None):
-            return E.head_residuals(uv, target, confidence, self.scale, self.sigma, weight, d_uv)
-        return self._image_term("head", self.info.head_rows_t, head)
+        """E_H, the head term [paper eq. 5]: ``sum_j gamma_j rho(|Pi(M_j) - H_j|)`` over the head
+        points (nose, eyes, ears: mesh landmarks), ``gamma_j = weight * c_j`` (higher when the
+        point is clearly visible)."""
+        return self._image_term("head", self.info.head_rows_t, weight)
 
     def E_depth(self, depth: Tensor, weight: float) -> Energy:  # noqa: N802
         """Relative distance of the depth from the similar-triangles estimate ``depth`` (B,)."""

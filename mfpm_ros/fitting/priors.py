@@ -447,6 +447,9 @@ def interpenetration_residuals(joints: Tensor, betas: Tensor, spheres: SphereSet
     if d_joints is None:
         return residuals
     n = d_joints.shape[-1]
+    active = reach > distance
+    if not bool(active.any()):               # the usual case: nothing overlaps
+        return residuals, residuals.new_zeros(*residuals.shape, n)
     d_centres = (spheres.interp @ d_joints.reshape(-1, 24, 3 * n)).view(-1, len(spheres.part_of), 3, n)
     first, second = spheres.pairs[:, 0], spheres.pairs[:, 1]
     between = centres[:, first] - centres[:, second]                        # (N,P,3)
@@ -455,5 +458,5 @@ def interpenetration_residuals(joints: Tensor, betas: Tensor, spheres: SphereSet
     grows = (radius > 0.005).to(radius.dtype)                               # (N,S): not clamped
     d_radius = grows.unsqueeze(-1) * (spheres.radius_dirs @ d_betas)        # (N,S,n)
     d_reach = d_radius[:, first] + d_radius[:, second]
-    active = (reach > distance).to(radius.dtype).unsqueeze(-1)
+    active = active.to(radius.dtype).unsqueeze(-1)
     return residuals, (weight * active * (d_reach - d_distance)).view(*lead, -1, n)

@@ -18,9 +18,11 @@ track_ids=None, with_vertices=False) -> list[FitResult]`` (one per input person,
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from mfpm_ros.model.keypoints import LAYOUTS, TORSO_POINTS
 from mfpm_ros.geometry import Camera
@@ -34,6 +36,26 @@ class _Track:
     result: FitResult
     keypoints: np.ndarray      # (K,3) the detection it was last fitted to
     stamp_ns: int
+    previous: FitResult | None = None    # the fit before, for the velocity
+    previous_stamp_ns: int = 0
+
+
+def predicted(track: _Track, stamp_ns: int, gain: float) -> FitResult:
+    """The track's last fit moved on to ``stamp_ns`` at its last velocity times ``gain``:
+    each joint's rotation by its last change ``R_last (R_prev^T R_last)^a`` and the translation
+    linearly, ``a = gain * dt / dt_last`` (at most 2: a long gap is not extrapolated further).
+    Shape is kept. The last fit itself when there is no velocity yet."""
+    last, before = track.result, track.previous
+    dt_last = track.stamp_ns - track.previous_stamp_ns
+    if before is None or gain <= 0 or dt_last <= 0:
+        return last
+    a = gain * min(max((stamp_ns - track.stamp_ns) / dt_last, 0.0), 2.0)
+    rot = lambda r: Rotation.from_rotvec(np.concatenate([r.global_orient, r.body_pose]).reshape(24, 3))  # noqa: E731
+    now, then = rot(last), rot(before)
+    step = Rotation.from_rotvec(a * (then.inv() * now).as_rotvec())
+    pose = (now * step).as_rotvec().reshape(-1)
+    return dataclasses.replace(last, global_orient=pose[:3], body_pose=pose[3:],
+                               transl=last.transl + a * (last.transl - before.transl))
 
 
 class Tracker:
@@ -150,8 +172,8 @@ class Tracker:
         else:
             matched = self._match_by_keypoints(kp, layout) if people else []
             ids = list(matched)
-        init = [self.tracks[m].result if (m is not None and cfg.warm_start) else None
-                for m in matched]
+        init = [predicted(self.tracks[m], stamp_ns, cfg.velocity_gain)
+                if (m is not None and cfg.warm_start) else None for m in matched]
         results = self.fitter.fit(kp, layout, camera, init=init, with_vertices=with_vertices) \
             if people else []
         for p, result in enumerate(results):
@@ -159,7 +181,11 @@ class Tracker:
                 continue
             tid = ids[p] if ids[p] is not None else self._new_id()
             result.track_id = tid
-            self.tracks[tid] = _Track(tid, result, kp[p].copy(), stamp_ns)
+            before = self.tracks.get(tid)
+            warm = before is not None and "torso" not in result.iterations
+            self.tracks[tid] = _Track(tid, result, kp[p].copy(), stamp_ns,
+                                      before.result if warm else None,
+                                      before.stamp_ns if warm else 0)
         if len(self.tracks) > cfg.max_tracks:
             oldest = sorted(self.tracks.values(), key=lambda t: t.stamp_ns)
             for track in oldest[:len(self.tracks) - cfg.max_tracks]:
