@@ -48,8 +48,9 @@ class FitConfig:
     optimizer: str = "lm"
     # LM's Jacobian: 'exact' (closed-form chain derivatives, KeypointForward.jacobian, and each
     # term's own derivative) or 'finite_difference' (forward differences of one batched
-    # evaluation of all n + 1 perturbed parameter vectors) [measured: see solver.py]
-    jacobian: str = "finite_difference"
+    # evaluation of all n + 1 perturbed parameter vectors). The fits are the same to 0.1 mm;
+    # exact costs about the same for one person and a third for ten [measured, see solver.py].
+    jacobian: str = "exact"
     # torch intra-op threads (torch.set_num_threads, a process-wide setting) that Fitter.fit
     # sets when it differs, and leaves set; None leaves torch's setting alone. Every op here is
     # tiny, so more threads only add synchronisation, and idle OpenMP workers spinning between
@@ -158,7 +159,9 @@ class FitConfig:
     adam_lr: float = 0.02               # when optimizer='adam' (per-step budget x 10)
 
     # --- warm start (tracking) ----------------------------------------------------------------------
-    warm_iterations: int = 3            # [measured] final stage (body + head) iterations
+    # final stage (body + head) iterations from the track's predicted pose [measured on 22
+    # 2-second 30 Hz clips: 3 -> 2 costs 0.1 mm PA-MPJPE with the constant-velocity start]
+    warm_iterations: int = 2
     # Temporal smoothness: residual weight per radian of frame-to-frame change of the pose and
     # the global orientation, per unit of beta, per metre of translation. [measured on 30 Hz
     # synthetic sequences: pose/transl weight 20 -> 5 lowered the tracked PA-MPJPE from 65 to
@@ -221,7 +224,19 @@ class TrackerConfig:
     # A warm fit starts from the track's last fit moved on at its last velocity (rotations
     # composed, translation linear), scaled by this gain (0 = start from the last fit); the
     # temporal term then pulls towards that prediction [measured: see the README's benchmark].
-    velocity_gain: float = 1.0
+    velocity_gain: float = 0.5
+    # Cold fits of a tracked person. A warm fit is refitted cold when doubtful (Fitter's test:
+    # joint energy per keypoint above FitConfig.warm_fallback_energy_ratio x the track's usual
+    # level + floor) on two frames in a row (one frame's detector glitch, a left/right swap or
+    # an outlier, is not worth a cold fit, and the cold fit would see the same glitch), or lost
+    # (always, the fitter's own test). The usual level is a running mean of the track's
+    # non-doubtful per-keypoint energies with this weight for the newest (a first cold fit that
+    # went wrong does not set the level for the whole track).
+    reference_rate: float = 0.2
+    # A check every `cold_check_every` frames of a track: a cold fit as well, kept when clearly
+    # better (a track stuck in a wrong minimum, e.g. a mirrored pose, shows no doubt in its own
+    # energy). [measured: see the README's benchmark]
+    cold_check_every: int = 45
     max_tracks: int = 64
 
 

@@ -49,7 +49,8 @@ class FitResult:
     ``angle_prior``, ``shape_prior``, ``interpenetration``, ``temporal`` (warm fits), ``total``
     (the sum of the minimised terms), ``mean_reproj_px`` (confidence-weighted mean error of the
     E_B keypoints, image px), ``joints_per_point`` (E_B / sum of confidences),
-    ``reference_per_point`` (that of the track's last cold fit), and for a person fitted in two
+    ``reference_per_point`` (the track's usual level of it, passed in with the warm start: see
+    ``Tracker``; a cold fit's own), and for a person fitted in two
     orientations the rejected one's score: ``orientation_other`` (its E_o, MFPM's test) or
     ``total_other`` (its total energy).
     ``timing_ms``: ``torso``, ``orientation``, ``body``, ``head`` (cold), ``warm``, ``total``
@@ -115,6 +116,14 @@ def _model_as_float64(model: BodyModel, device) -> BodyModel:
                                                 dtype=torch.float64 if value.is_floating_point()
                                                 else value.dtype)
     return dataclasses.replace(model, **changes)
+
+
+def doubtful(result, config: FitConfig) -> bool:
+    """Whether a warm fit's joint energy per keypoint is well above its track's usual level
+    (``energy['reference_per_point']``): the warm start may have slid into a worse basin."""
+    e = result.energy
+    return e["joints_per_point"] > config.warm_fallback_energy_ratio * e["reference_per_point"] \
+        + config.warm_fallback_energy_floor
 
 
 def _fit_energy(result) -> float:
@@ -253,22 +262,28 @@ class Fitter:
 
     # --- the fit -----------------------------------------------------------------------------
 
-    def fit(self, keypoints, layout: str, camera: Camera, *, init=None,
+    def fit(self, keypoints, layout: str, camera: Camera, *, init=None, cold=None,
             with_vertices: bool = False) -> list[FitResult]:
         """Fit every person of one frame. keypoints (P,K,3) x px, y px, confidence.
 
         ``init``: optional list (P,) of previous FitResults (or None) to warm-start from
-        (tracking: final stage only, few iterations, temporal smoothness); a warm fit whose
-        mean reprojection error exceeds ``config.warm_fallback_rel_error`` of the 2D torso
-        height is redone cold. Raises ValueError only for an unknown layout or an array whose
-        shape is not (P, K, 3) with K the layout's size (a caller error, not bad data).
+        (tracking: final stage only, few iterations, temporal smoothness). A warm fit is redone
+        cold when it is lost (its mean reprojection error exceeds
+        ``config.warm_fallback_rel_error`` of the 2D torso height) or doubtful (its joint energy
+        per keypoint is well above that of the track's last cold fit); the cold fit replaces a
+        doubtful warm fit only when clearly better. ``cold``: optional list (P,) overriding the
+        doubt test per person: True fits cold as well (a check for a track stuck in a wrong
+        minimum), False skips the doubt test (a lost fit is still redone), None keeps it.
+        Raises ValueError only for an unknown layout or an array whose shape is not (P, K, 3)
+        with K the layout's size (a caller error, not bad data).
         """
         threads = self.config.threads
         if threads is not None and threads > 0 and torch.get_num_threads() != threads:
             torch.set_num_threads(threads)     # kept, not restored: see FitConfig.threads
-        return self._fit(keypoints, layout, camera, init, with_vertices)
+        return self._fit(keypoints, layout, camera, init, with_vertices, cold)
 
-    def _fit(self, keypoints, layout, camera, init, with_vertices) -> list[FitResult]:
+    def _fit(self, keypoints, layout, camera, init, with_vertices, cold_check=None
+             ) -> list[FitResult]:
         started = time.perf_counter()
         info = self.layout_info(layout)
         kp = np.asarray(keypoints, dtype=np.float64)
@@ -290,8 +305,10 @@ class Fitter:
         cold = [i for i in range(people) if i not in warm]
         with torch.no_grad():
             if warm:
+                checks = [None] * people if cold_check is None else list(cold_check)
                 redo, kept = self._fit_warm(warm, [init[i] for i in warm], info, camera, target,
-                                            weight, results, with_vertices)
+                                            weight, results, with_vertices,
+                                            [checks[i] if i < len(checks) else None for i in warm])
                 cold = sorted(cold + redo)
             else:
                 kept = {}
@@ -410,7 +427,7 @@ class Fitter:
         return E.Energy({name: r[0] for name, r in energy.blocks.items()})
 
     # warm: final stage only
-    def _fit_warm(self, ids, inits, info, camera, target, weight, results, with_vertices):
+    def _fit_warm(self, ids, inits, info, camera, target, weight, results, with_vertices, checks):
         cfg = self.config
         t0 = time.perf_counter()
         params = torch.as_tensor(np.stack([r.params() for r in inits]))
@@ -427,11 +444,8 @@ class Fitter:
             if not bool(enough[k]) or not math.isfinite(rel) or not result.fitted:
                 redo.append(i)                 # unusable: the cold fit replaces it
                 continue
-            per_point = result.energy["joints_per_point"]
-            reference = result.energy["reference_per_point"]
-            poor = rel > cfg.warm_fallback_rel_error or per_point > \
-                cfg.warm_fallback_energy_ratio * reference + cfg.warm_fallback_energy_floor
-            if poor:
+            doubt = doubtful(result, cfg) if checks[k] is None else checks[k]
+            if rel > cfg.warm_fallback_rel_error or doubt:
                 redo.append(i)                 # doubtful: refit cold, keep the better
                 kept[i] = result
         return redo, kept
@@ -455,7 +469,7 @@ class Fitter:
         if not head:           # reported, though not minimised
             energies.update({name: e[0] for name, e in terms.E_H(cfg.head_weight).terms().items()})
         points = torch.cat([out.joints, out.landmarks], 1)
-        layout_uv = camera.project(info.regressor @ points)                     # (B,K,2)
+        layout_uv = terms.projected(None)[0]                                   # (B,K,2)
         ends = info.end_rows_t
         energies["orientation"] = E.orientation_energy(
             layout_uv[:, ends], targets.target[:, ends], targets.weight[:, ends],
@@ -468,7 +482,10 @@ class Fitter:
         torso_h = torch.linalg.vector_norm(0.5 * (torso_uv[:, 0] + torso_uv[:, 1])
                                            - 0.5 * (torso_uv[:, 2] + torso_uv[:, 3]), dim=-1)
         rel = (px_err / torso_h.clamp(min=1e-9)).tolist()
-        body_weight = targets.weight[:, rows].sum(-1)
+        per_point = (energies["joints"] / targets.weight[:, rows].sum(-1).clamp(min=1e-9)).tolist()
+        names = list(energies)
+        values = torch.stack([energies[name] for name in names], 1).tolist()     # (B, terms)
+        total, px_err = total.tolist(), px_err.tolist()
         joints25 = (self._output @ points).numpy()
         rotations25 = out.rotations[:, self._output_rotation_joints].numpy()
         verts = None
@@ -476,11 +493,12 @@ class Fitter:
             verts = self.forward.vertices(b[:, BETAS], b[:, ORIENT], b[:, POSE], b[:, TRANSL])
             verts = verts[:, :self._surface].numpy()
         p = params.numpy()
+        iterations = {name: v.tolist() for name, v in iters.items()}
         for k, i in enumerate(ids):
-            energy = {name: float(v[k]) for name, v in energies.items()}
-            energy["total"] = float(total[k])
-            energy["mean_reproj_px"] = float(px_err[k])
-            energy["joints_per_point"] = float(energies["joints"][k] / body_weight[k].clamp(min=1e-9))
+            energy = dict(zip(names, values[k]))
+            energy["total"] = total[k]
+            energy["mean_reproj_px"] = px_err[k]
+            energy["joints_per_point"] = per_point[k]
             reference = None
             if temporal is not None:
                 reference = temporal[k].energy.get("reference_per_point")
@@ -490,7 +508,7 @@ class Fitter:
                 kind, value = extra["alt"][k]
                 if math.isfinite(value):
                     energy[kind] = value
-            its = {name: int(v[k]) for name, v in iters.items()}
+            its = {name: v[k] for name, v in iterations.items()}
             if extra is not None:
                 its["orientation_candidates"] = 2 if extra["orientation_candidates"][k] else 1
             arrays_ok = bool(np.isfinite(p[k]).all() and np.isfinite(joints25[k]).all()

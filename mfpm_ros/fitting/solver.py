@@ -95,20 +95,20 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
             break
         everyone = idx.numel() == batch
         sel = None if everyone else idx
-        ja, ra, xa = (jac, r, x) if everyone else (jac[idx], r[idx], x[idx])
+        ja, ra, xa, mua, old = (jac, r, x, mu, cost) if everyone else \
+            (jac[idx], r[idx], x[idx], mu[idx], cost[idx])
         jt = ja.transpose(1, 2)
         jtj = jt @ ja                                                        # (Ba,n,n)
         grad = (jt @ ra.unsqueeze(-1)).squeeze(-1)                           # (Ba,n)
         diag = jtj.diagonal(dim1=1, dim2=2)
         # Marquardt's scaling: damping relative to each parameter's own curvature, plus a
         # floor so a parameter the residuals do not see (zero column) stays put.
-        floor = 1e-9 * diag.amax(-1, keepdim=True).clamp(min=1e-12) + 1e-12
-        mua = mu[idx]
-        damp = mua.view(-1, 1) * (diag + floor)
-        chol, info = torch.linalg.cholesky_ex(jtj + torch.diag_embed(damp))
-        delta = -torch.cholesky_solve(grad.unsqueeze(-1), chol).squeeze(-1)
-        delta = torch.where((info == 0).unsqueeze(-1) & torch.isfinite(delta), delta,
-                            torch.zeros_like(delta))
+        floor = diag.amax(-1, keepdim=True).clamp(min=1e-12).mul_(1e-9).add_(1e-12)
+        damped = jtj.clone()
+        damped.diagonal(dim1=1, dim2=2).addcmul_(mua.view(-1, 1), diag + floor)
+        chol, info = torch.linalg.cholesky_ex(damped)
+        delta = torch.cholesky_solve(grad.unsqueeze(-1), chol).squeeze(-1).neg_()
+        delta = torch.where((info == 0).unsqueeze(-1) & torch.isfinite(delta), delta, 0.0)
         if limit is not None:
             shrink = (limit / delta.abs().clamp(min=1e-30)).amin(-1, keepdim=True).clamp(max=1.0)
             delta = delta * shrink
@@ -123,24 +123,29 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
         else:
             r_try, jac_try = linearise(x_try, sel)
         cost_try = (r_try * r_try).sum(-1)
-        old = cost[idx]
-        ok = torch.isfinite(cost_try) & (cost_try < old) & torch.isfinite(jac_try).all(-1).all(-1)
-        used[idx] += 1
+        ok = (cost_try < old) & torch.isfinite(jac_try.sum((1, 2)))          # NaN < x is False
         # gain ratio (actual / predicted decrease) drives Nielsen's damping update
         predicted = -(2.0 * (delta * grad).sum(-1) + ((ja @ delta.unsqueeze(-1)).squeeze(-1) ** 2).sum(-1))
         rho = (old - cost_try) / predicted.clamp(min=1e-30)
-        okm = ok.view(-1, 1)
-        x[idx] = torch.where(okm, x_try, xa)
-        r[idx] = torch.where(okm, r_try, ra)
-        jac[idx] = torch.where(ok.view(-1, 1, 1), jac_try, ja)
-        cost[idx] = torch.where(ok, cost_try, old)
-        relax = torch.clamp(1.0 - (2.0 * rho.clamp(max=1.0) - 1.0) ** 3, min=1.0 / 3.0)
-        nua = nu[idx]
-        mu[idx] = torch.where(ok, (mua * relax).clamp(min=MIN_DAMPING), mua * nua)
-        nu[idx] = torch.where(ok, torch.full_like(nua, REJECT_FACTOR), nua * 2.0)
-        decrease = (old - cost_try) / old.clamp(min=1e-30)
-        done = (ok & (decrease < rel_tol)) | (mu[idx] > MAX_DAMPING) | (cost[idx] <= 1e-20)
-        active[idx[done]] = False
+        relax = (2.0 * rho.clamp(max=1.0) - 1.0).pow_(3).neg_().add_(1.0).clamp_(min=1.0 / 3.0)
+        nua = nu if everyone else nu[idx]
+        mu_new = torch.where(ok, (mua * relax).clamp(min=MIN_DAMPING), mua * nua)
+        nu_new = torch.where(ok, REJECT_FACTOR, nua * 2.0)
+        x_new = torch.where(ok.view(-1, 1), x_try, xa)
+        r_new = torch.where(ok.view(-1, 1), r_try, ra)
+        jac_new = torch.where(ok.view(-1, 1, 1), jac_try, ja)
+        cost_new = torch.where(ok, cost_try, old)
+        done = (ok & ((old - cost_try) < rel_tol * old.clamp(min=1e-30))) | (mu_new > MAX_DAMPING) \
+            | (cost_new <= 1e-20)
+        if everyone:
+            x, r, jac, cost, mu, nu = x_new, r_new, jac_new, cost_new, mu_new, nu_new
+            used += 1
+            active = ~done
+        else:
+            x[idx], r[idx], jac[idx], cost[idx], mu[idx], nu[idx] = \
+                x_new, r_new, jac_new, cost_new, mu_new, nu_new
+            used[idx] += 1
+            active[idx[done]] = False
     return (x, cost, used, mu) if return_damping else (x, cost, used)
 
 

@@ -27,7 +27,7 @@ from scipy.spatial.transform import Rotation
 from mfpm_ros.model.keypoints import LAYOUTS, TORSO_POINTS
 from mfpm_ros.geometry import Camera
 from .config import TrackerConfig
-from .fitter import FitResult, Fitter
+from .fitter import FitResult, Fitter, doubtful
 
 
 @dataclass
@@ -38,6 +38,9 @@ class _Track:
     stamp_ns: int
     previous: FitResult | None = None    # the fit before, for the velocity
     previous_stamp_ns: int = 0
+    since_cold: int = 0                  # frames since the last cold fit of this person
+    reference: float = 0.0               # its usual joint energy per keypoint (running mean)
+    doubtful: bool = False               # its last warm fit was doubtful
 
 
 def predicted(track: _Track, stamp_ns: int, gain: float) -> FitResult:
@@ -46,6 +49,7 @@ def predicted(track: _Track, stamp_ns: int, gain: float) -> FitResult:
     linearly, ``a = gain * dt / dt_last`` (at most 2: a long gap is not extrapolated further).
     Shape is kept. The last fit itself when there is no velocity yet."""
     last, before = track.result, track.previous
+    last = dataclasses.replace(last, energy={**last.energy, "reference_per_point": track.reference})
     dt_last = track.stamp_ns - track.previous_stamp_ns
     if before is None or gain <= 0 or dt_last <= 0:
         return last
@@ -142,6 +146,39 @@ class Tracker:
                 out[p] = tracks[t].track_id
         return out
 
+    # --- cold fits of tracked people -----------------------------------------------------------
+
+    def _cold_check(self, track: _Track) -> bool | None:
+        """Fitter.fit's ``cold`` for a tracked person: True when its periodic check is due,
+        None (the fitter's doubt test) after a doubtful frame, else False."""
+        if track.since_cold >= self.config.cold_check_every:
+            return True
+        return None if track.doubtful else False
+
+    def _remember(self, tid: int, result: FitResult, keypoints: np.ndarray, stamp_ns: int) -> None:
+        """Keep a fitted person's track: its fit, the one before (for the velocity), when it
+        was last fitted cold, its usual energy level and whether this fit was doubtful."""
+        before = self.tracks.get(tid)
+        per_point = result.energy.get("joints_per_point", 0.0)
+        if before is None or "torso" in result.iterations:         # a cold fit: start afresh
+            since = 0 if before is not None else self._stagger(tid)
+            self.tracks[tid] = _Track(tid, result, keypoints, stamp_ns, since_cold=since,
+                                      reference=per_point)
+            return
+        doubt = doubtful(result, self.fitter.config)
+        rate = self.config.reference_rate
+        reference = before.reference if doubt else (1 - rate) * before.reference + rate * per_point
+        self.tracks[tid] = _Track(
+            tid, result, keypoints, stamp_ns, before.result, before.stamp_ns,
+            0 if "cold_torso" in result.iterations else before.since_cold + 1, reference,
+            doubt and "cold_torso" not in result.iterations)
+
+    def _stagger(self, track_id: int) -> int:
+        """A new track's first count: tracks that start together are checked on different
+        frames (so one frame does not carry several cold fits)."""
+        every = max(self.config.cold_check_every, 1)
+        return -((track_id * 7) % every) // 2
+
     # --- the step ------------------------------------------------------------------------------
 
     def step(self, stamp_ns: int, keypoints, layout: str, camera: Camera,
@@ -174,18 +211,15 @@ class Tracker:
             ids = list(matched)
         init = [predicted(self.tracks[m], stamp_ns, cfg.velocity_gain)
                 if (m is not None and cfg.warm_start) else None for m in matched]
-        results = self.fitter.fit(kp, layout, camera, init=init, with_vertices=with_vertices) \
-            if people else []
+        cold = [self._cold_check(self.tracks[m]) if m is not None else None for m in matched]
+        results = self.fitter.fit(kp, layout, camera, init=init, cold=cold,
+                                  with_vertices=with_vertices) if people else []
         for p, result in enumerate(results):
             if not result.fitted:
                 continue
             tid = ids[p] if ids[p] is not None else self._new_id()
             result.track_id = tid
-            before = self.tracks.get(tid)
-            warm = before is not None and "torso" not in result.iterations
-            self.tracks[tid] = _Track(tid, result, kp[p].copy(), stamp_ns,
-                                      before.result if warm else None,
-                                      before.stamp_ns if warm else 0)
+            self._remember(tid, result, kp[p].copy(), stamp_ns)
         if len(self.tracks) > cfg.max_tracks:
             oldest = sorted(self.tracks.values(), key=lambda t: t.stamp_ns)
             for track in oldest[:len(self.tracks) - cfg.max_tracks]:

@@ -1,0 +1,66 @@
+"""Tracking through a committed bag: the Tracker (warm starts from a constant-velocity
+prediction, periodic and doubt-confirmed cold fits) is as accurate as fitting every frame cold,
+refits rarely, and matches the accuracy measured before its speed-up.
+
+bags/openpose_ros2.mcap: one person turning on the spot for 4 s at 30 Hz (120 frames, BODY_25,
+detector noise, misses, left/right swaps), its CameraInfo and ground-truth joints.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mfpm_ros.bags.evaluate import read_joint_frames
+from mfpm_ros.bags.mcap_io import open_bag
+from mfpm_ros.bench.metrics import pa_mpjpe
+from mfpm_ros.fitting import FitConfig, Fitter, Tracker
+from mfpm_ros.geometry import Camera
+from mfpm_ros.model.body_model import load_body_model
+from msg_adapters.inputs import to_frame
+
+BAG = Path(__file__).resolve().parents[1] / "bags" / "openpose_ros2.mcap"
+# Measured on this bag (PA-MPJPE, mean over the frames, 14 evaluation joints): the tracker
+# before the speed-up (finite-difference Jacobians, 3 warm iterations from the last fit, a cold
+# refit whenever one frame looked doubtful) 35.3 mm with 5 of 119 frames refitted cold; now
+# 34.9 mm with 2. The bound allows 2 mm for a change of the optimiser.
+TRACKED_BEFORE_MM = 35.3
+BOUND_MM = 2.0
+COLD_EVERY = 6                      # frames of the cold comparison (a cold fit per frame is slow)
+
+
+@pytest.fixture(scope="module")
+def bag_frames():
+    keypoints, camera = [], None
+    for m in open_bag(BAG).messages(["/keypoints", "/camera_info"]):
+        if m.topic == "/camera_info":
+            camera = Camera.from_camera_info(m.msg)
+        else:
+            frame = to_frame("openpose_ros2", m.msg)
+            keypoints.append((frame.stamp_ns, frame.keypoints, frame.layout, frame.track_ids))
+    truth = read_joint_frames(BAG, "/ground_truth/joints")
+    assert len(keypoints) == len(truth) == 120 and camera is not None
+    return keypoints, truth, camera
+
+
+def test_tracking_through_a_committed_bag(bag_frames):
+    keypoints, truth, camera = bag_frames
+    fitter = Fitter(load_body_model(), FitConfig())
+    tracker = Tracker(fitter)
+    tracked, cold, refits = [], [], 0
+    for i, ((stamp, kp, layout, ids), gt) in enumerate(zip(keypoints, truth)):
+        result = tracker.step(stamp, kp, layout, camera, ids)
+        assert len(result) == 1 and result[0].fitted, i
+        tracked.append(pa_mpjpe(result[0].joints3d, gt.joints[0]))
+        if i and ("torso" in result[0].iterations or "cold_torso" in result[0].iterations):
+            refits += 1
+        if i % COLD_EVERY == 0:
+            alone = fitter.fit(kp, layout, camera)[0]
+            cold.append((pa_mpjpe(alone.joints3d, gt.joints[0]), tracked[-1]))
+    mean = float(np.mean(tracked))
+    assert mean <= TRACKED_BEFORE_MM + BOUND_MM, f"tracked PA-MPJPE {mean:.1f} mm"
+    cold_mean, tracked_there = np.mean(cold, axis=0)
+    # fitting every frame alone is no better than tracking, on the frames where both ran
+    assert tracked_there <= cold_mean + 1.0, (tracked_there, cold_mean)
+    assert refits <= 0.05 * (len(keypoints) - 1), f"{refits} cold refits"
