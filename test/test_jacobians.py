@@ -18,7 +18,7 @@ from fit_helpers import CAMERA, WALK_POSE, detections, model64, person_params
 from mfpm_ros.fitting import FitConfig, Fitter
 from mfpm_ros.fitting import priors as Pr
 from mfpm_ros.fitting import stages as S
-from mfpm_ros.fitting.objective import NUM_PARAMS, TRANSL, FrameTargets, Objective, TermsAt
+from mfpm_ros.fitting.objective import NUM_PARAMS, TRANSL, FrameTargets, Objective
 from mfpm_ros.fitting.solver import levenberg_marquardt
 from mfpm_ros.geometry import Camera
 from mfpm_ros.model.forward import KeypointForward

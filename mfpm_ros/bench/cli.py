@@ -63,6 +63,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--methods", default=None, help=f"comma-separated subset of {','.join(METHODS)}")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads for the fits (default: FitConfig.threads, the fitter's own choice)")
+    p.add_argument("--jacobian", choices=("exact", "finite_difference"), default=None,
+                   help="FitConfig.jacobian for every method (default: FitConfig's)")
     p.add_argument("--markdown", metavar="PATH", help="also write the tables to this file")
     p.add_argument("--verbose", action="store_true",
                    help="one line per action on stderr (for runs without a terminal)")
@@ -96,6 +98,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     cpu_start = time.process_time()
     fit_model = load_body_model()
     over = {} if args.threads is None else {"threads": max(1, args.threads)}
+    if args.jacobian is not None:
+        over["jacobian"] = args.jacobian
     configs = {"smplify": FitConfig.smplify(**over), "mfpm_no_head": FitConfig.mfpm_no_head(**over),
                "mfpm": FitConfig(**over), "mfpm_tracking": FitConfig(**over)}
     digest = source_digest()            # the code this run uses, before anything can change

@@ -62,7 +62,8 @@ def bench(threads: int = 2, repeats: int = 20, people: int = 1, action: str = "W
 
     return {
         "threads": threads, "fit_threads": fitter.config.threads,
-        "optimizer": fitter.config.optimizer, "people": people, "frames": len(cold_ms), "action": action,
+        "optimizer": fitter.config.optimizer,
+        "jacobian": fitter.config.jacobian, "people": people, "frames": len(cold_ms), "action": action,
         "cold_p50_ms": float(np.percentile(cold_ms, 50)), "cold_p95_ms": float(np.percentile(cold_ms, 95)),
         "warm_p50_ms": float(np.percentile(warm_ms, 50)), "warm_p95_ms": float(np.percentile(warm_ms, 95)),
         "cold_iterations": stages(cold_iters), "warm_iterations": stages(warm_iters),
@@ -83,6 +84,9 @@ def main(argv=None) -> int:
     parser.add_argument("--fit-threads", type=int, default=None,
                         help="FitConfig.threads (default 1; 0 = use the process's setting)")
     parser.add_argument("--optimizer", choices=("lm", "lbfgs", "adam"), default=None)
+    parser.add_argument("--jacobian", choices=("exact", "finite_difference"), default=None,
+                        help="FitConfig.jacobian (default: FitConfig's)")
+    parser.add_argument("--json", metavar="PATH", default=None, help="also write the figures here")
     args = parser.parse_args(argv)
     if not args.bench:
         parser.print_help()
@@ -92,6 +96,8 @@ def main(argv=None) -> int:
         changes["threads"] = args.fit_threads or None
     if args.optimizer:
         changes["optimizer"] = args.optimizer
+    if args.jacobian:
+        changes["jacobian"] = args.jacobian
     r = bench(args.threads, args.repeats, args.people, args.action, args.model,
               config_changes=changes)
     print(f"MFPM fitter, {r['people']} person(s), {r['action']}, torch {torch.__version__}, "
@@ -102,6 +108,10 @@ def main(argv=None) -> int:
     print(f"warm: p50 {r['warm_p50_ms']:.1f} ms  p95 {r['warm_p95_ms']:.1f} ms  "
           f"iterations {r['warm_iterations']}  PA-MPJPE {r['warm_pa_mpjpe_mm']:.1f} mm  "
           f"cold fallbacks {r['warm_cold_fallbacks']}")
+    if args.json:
+        import json
+        with open(args.json, "w") as f:
+            json.dump(r, f, indent=1)
     return 0
 
 
