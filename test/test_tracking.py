@@ -21,11 +21,13 @@ from mfpm_ros.model.body_model import load_body_model
 from msg_adapters.inputs import to_frame
 
 BAG = Path(__file__).resolve().parents[1] / "bags" / "openpose_ros2.mcap"
-# Measured on this bag (PA-MPJPE, mean over the frames, 14 evaluation joints): the tracker
-# before the speed-up (finite-difference Jacobians, 3 warm iterations from the last fit, a cold
-# refit whenever one frame looked doubtful) 35.3 mm with 5 of 119 frames refitted cold; now
-# 34.9 mm with 2. The bound allows 2 mm for a change of the optimiser.
-TRACKED_BEFORE_MM = 35.3
+# Measured on this bag (PA-MPJPE, mean over the frames, 14 evaluation joints): the tracker with
+# the settings it had before its speed-up (finite-difference Jacobians, 3 warm iterations, the
+# full last velocity, no periodic cold check) 37.7 mm with 3 of 119 frames fitted cold; now
+# 33.2 mm with 5 (the periodic checks included). Tracking must stay no worse than before, and
+# within 2 mm of today's figure (room for a change of the optimiser, not for a lost track).
+TRACKED_BEFORE_MM = 37.7
+TRACKED_NOW_MM = 33.2
 BOUND_MM = 2.0
 COLD_EVERY = 6                      # frames of the cold comparison (a cold fit per frame is slow)
 
@@ -59,8 +61,8 @@ def test_tracking_through_a_committed_bag(bag_frames):
             alone = fitter.fit(kp, layout, camera)[0]
             cold.append((pa_mpjpe(alone.joints3d, gt.joints[0]), tracked[-1]))
     mean = float(np.mean(tracked))
-    assert mean <= TRACKED_BEFORE_MM + BOUND_MM, f"tracked PA-MPJPE {mean:.1f} mm"
+    assert mean <= min(TRACKED_BEFORE_MM, TRACKED_NOW_MM + BOUND_MM), f"tracked PA-MPJPE {mean:.1f} mm"
     cold_mean, tracked_there = np.mean(cold, axis=0)
     # fitting every frame alone is no better than tracking, on the frames where both ran
     assert tracked_there <= cold_mean + 1.0, (tracked_there, cold_mean)
-    assert refits <= 0.05 * (len(keypoints) - 1), f"{refits} cold refits"
+    assert refits <= 0.06 * (len(keypoints) - 1), f"{refits} cold fits"       # 5 measured

@@ -48,8 +48,10 @@ class FitConfig:
     optimizer: str = "lm"
     # LM's Jacobian: 'exact' (closed-form chain derivatives, KeypointForward.jacobian, and each
     # term's own derivative) or 'finite_difference' (forward differences of one batched
-    # evaluation of all n + 1 perturbed parameter vectors). The fits are the same to 0.1 mm;
-    # exact costs about the same for one person and a third for ten [measured, see solver.py].
+    # evaluation of all n + 1 perturbed parameter vectors). The fits are the same (every
+    # method, setting and action of mfpm_bench --quick within 0.0002 mm PA-MPJPE); exact costs
+    # the same for one person's cold fit, a third less warm, and half for ten people cold
+    # [measured on 2 shared cores, see the README's speed section].
     jacobian: str = "exact"
     # torch intra-op threads (torch.set_num_threads, a process-wide setting) that Fitter.fit
     # sets when it differs, and leaves set; None leaves torch's setting alone. Every op here is

@@ -5,9 +5,11 @@ objectives were residual vectors too, and the paper minimised them with Chumpy's
 trust-region Gauss-Newton method of the same family). Gauss-Newton steps converge in a handful
 of iterations where gradient methods need tens, and on a CPU the cost of an iteration is set by
 per-operation overhead, not arithmetic (a 24-joint forward + backward is ~4 ms on 2 cores,
-mostly op dispatch; batching is nearly free): the Jacobian is taken by forward finite
-differences of *one* batched evaluation of all ``n + 1`` perturbed parameter vectors of every
-person (float64, so the truncation error ~1e-6 of the step is far below what the fit needs).
+mostly op dispatch; batching is nearly free). The Jacobian is the caller's exact one
+(``jacobian=``: the kinematic chain's closed-form derivatives and each term's own, the
+default, FitConfig.jacobian) or forward finite differences of *one* batched evaluation of all
+``n + 1`` perturbed parameter vectors of every person (float64, so the truncation error ~1e-6
+of the step is far below what the fit needs), kept for measurement and as the reference.
 Measured on this model (2 cores): one LM iteration ~1.5 ms for one person against ~3 ms for one
 L-BFGS evaluation (forward + backward + line search), and LM needs about a third as many.
 
