@@ -9,9 +9,12 @@ track_ids=None, with_vertices=False) -> list[FitResult]`` (one per input person,
   the detection and the track's last detection have, divided by the track's 2D torso height;
   pairs are matched by the Hungarian method and kept below
   ``TrackerConfig.association_max_rel_dist``.
-* A matched person is fitted warm from the track's last fit (``Fitter.fit(init=...)``: the
-  final stage only, few iterations, temporal smoothness); the fitter redoes it cold when the
-  warm fit's error is above its threshold. New people are fitted cold.
+* A matched person is fitted warm from the track's last fit moved on at its last velocity
+  (``Fitter.fit(init=...)``: the final stage only, few iterations, temporal smoothness). It is
+  fitted cold as well when the warm fit is lost, when it was doubtful on this frame and the one
+  before, and every ``TrackerConfig.cold_check_every`` frames (``Fitter.fit(cold=...)``); the
+  cold fit replaces it only when clearly better (always when the warm fit failed outright).
+  New people are fitted cold.
 * Tracks not seen for ``max_age_s`` expire. A stamp earlier than the previous one (a bag loop,
   a simulator reset) or later by more than ``max_stamp_jump_s`` resets all tracks, and so does
   a change of layout.
