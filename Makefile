@@ -11,7 +11,7 @@ endif
 STAMP := $(VENV)/.mfpm-installed
 PYTEST_ARGS ?=
 
-.PHONY: venv test demo bench bench-quick open-model node-bench soak clean
+.PHONY: venv test demo bench bench-quick bench-bodies open-model node-bench soak clean
 
 venv: $(STAMP)
 
@@ -29,11 +29,19 @@ demo: venv
 open-model: venv
 	ANNY_CACHE_DIR=$${ANNY_CACHE_DIR:-$(CURDIR)/.cache/anny} $(PY) -m mfpm_ros.model.open_model_build -o mfpm_ros/data/open_body_neutral.npz
 
-bench: venv
-	$(PY) -m mfpm_ros.bench.cli --setting both --json docs/bench/results.json --plots docs/bench --markdown docs/bench/results.md
+bench: venv bench-bodies
+	$(PY) -m mfpm_ros.bench.cli --setting all --json docs/bench/results.json --plots docs/bench --markdown docs/bench/results.md
 
-bench-quick: venv
-	$(PY) -m mfpm_ros.bench.cli --quick --setting both --json out/bench-quick.json --plots out/bench-quick
+bench-quick: venv bench-bodies
+	$(PY) -m mfpm_ros.bench.cli --quick --setting all --json out/bench-quick.json --plots out/bench-quick
+
+# The proportions setting's ground-truth bodies, made by Anny (its model with a few local changes
+# is built once, about a minute, then cached like open-model's); remade when the model changes.
+BENCH_BODIES := .cache/bench_bodies/proportions.npz
+bench-bodies: $(BENCH_BODIES)
+
+$(BENCH_BODIES): mfpm_ros/data/open_body_neutral.npz mfpm_ros/bench/synth/anny_bodies.py | venv
+	ANNY_CACHE_DIR=$${ANNY_CACHE_DIR:-$(CURDIR)/.cache/anny} $(PY) -m mfpm_ros.bench.synth.anny_bodies -o $@
 
 node-bench: venv
 	$(PY) -m mfpm_ros.bench.node_bench

@@ -1,10 +1,13 @@
 """mfpm_bench: the paper's comparisons (Tables 1-3) repeated on synthetic sequences.
 
-    mfpm_bench [--quick] [--setting same-model|mismatch|both] [--json PATH] [--plots DIR]
-               [--seed N] [--actions A,B,...] [--frames N] [--threads N]
+    mfpm_bench [--quick] [--setting same-model|mismatch|proportions|both|all] [--json PATH]
+               [--plots DIR] [--seed N] [--actions A,B,...] [--frames N] [--threads N]
 
 For each setting (``same-model``: ground truth from the fitted model; ``mismatch``: bodies,
-keypoints and focal length the fitter cannot represent exactly, the headline) and each of the
+keypoints and focal length the fitter cannot represent exactly, the headline; ``proportions``:
+bodies far from the adult mean made by Anny itself, children 1.0-1.5 m and adults with
+shoulders 25 % narrower or wider and torsos 15 % shorter or longer, reported per body group;
+``both`` = the first two, ``all`` = all three) and each of the
 paper's 11 actions, ``mfpm_ros.bench.synth`` makes short clips at 30 Hz seen from stratified camera
 azimuths (front, side, back, other side, then again with jitter). Every ``STRIDE``-th frame is an
 evaluation frame; all methods are scored on exactly these frames and keypoints:
@@ -53,7 +56,8 @@ from mfpm_ros.bench.synth import ACTIONS, SETTINGS, canonical_name, make_sequenc
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="mfpm_bench", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help=f"{QUICK.frames} frames per action instead of {FULL.frames}")
-    p.add_argument("--setting", choices=("same-model", "mismatch", "both"), default="both")
+    p.add_argument("--setting", choices=(*SETTINGS, "both", "all"), default="both",
+                   help="both = same-model and mismatch; all = every setting, proportions too")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON here")
     p.add_argument("--plots", metavar="DIR", help="write PNG plots into this folder")
     p.add_argument("--seed", type=int, default=0)
@@ -80,7 +84,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f"mfpm_bench: {e}", file=sys.stderr)
         return 2
-    settings = list(SETTINGS) if args.setting == "both" else [args.setting]
+    settings = {"both": ["same-model", "mismatch"], "all": list(SETTINGS)}.get(args.setting,
+                                                                               [args.setting])
     plan = plan_for(args.frames, args.quick)
 
     import torch

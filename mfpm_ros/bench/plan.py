@@ -63,7 +63,11 @@ def make_clips(action: str, setting: str, plan: BenchPlan, seed: int, layout: st
         # Interleave the order front, back, side, other side so that 2 clips already cover
         # front and back.
         view = (base + (0, 180, 90, 270)[c % 4] + (c // 4) * 45 + rng.uniform(-20, 20)) % 360
+        # proportions: consecutive cached bodies for consecutive clips, so every group meets
+        # every view and action
+        body = ACTIONS.index(action) * plan.clips + c if setting == "proportions" else None
         seq = make_sequence(action, people=1, seconds=n_frames / RATE_HZ, rate_hz=RATE_HZ,
-                            layout=layout, seed=seed * 1000 + c, setting=setting, view_deg=view)
+                            layout=layout, seed=seed * 1000 + c, setting=setting, view_deg=view,
+                            body=body)
         clips.append(Clip(action, setting, float(view), seq, list(range(0, n_frames, STRIDE))))
     return clips

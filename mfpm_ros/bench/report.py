@@ -65,6 +65,20 @@ def markdown_tables(result: dict) -> str:
                              f"{_fmt(b['head_err_deg'])} ({b['frames']})")
             lines.append(f"| {m} | " + " | ".join(cells) + " |")
         lines.append("")
+        groups = sorted({g for d in ms.values() for g in d.get("by_body", {})})
+        if groups:
+            lines.append("**By body (all actions): PA-MPJPE mm / flip % / facing deg (frames)**\n")
+            lines.append("| method | " + " | ".join(groups) + " |")
+            lines.append("|---" * (len(groups) + 1) + "|")
+            for m, d in ms.items():
+                cells = []
+                for g in groups:
+                    b = d.get("by_body", {}).get(g)
+                    cells.append("-" if not b or b["pa_mpjpe_mm"] is None else
+                                 f"{_fmt(b['pa_mpjpe_mm'])} / {_fmt((b['flip_rate'] or 0) * 100)} / "
+                                 f"{_fmt(b['facing_err_deg'])} ({b['frames']})")
+                lines.append(f"| {m} | " + " | ".join(cells) + " |")
+            lines.append("")
         lines.append("**Summary**\n")
         lines.append("| method | PA-MPJPE mm | sum14 mm | MPJPE-pelvis mm | flip % | head deg | "
                      "cold p50/p95 ms | warm p50/p95 ms | all tracking frames p50/p95 ms (warm fits "

@@ -24,6 +24,7 @@ class Record:
     iterations: int
     head_visible: bool
     params: np.ndarray | None = None  # (85,) for the fit sheet
+    body: str = "adult"              # the person's body group (proportions: anny_bodies.GROUPS)
 
 
 @dataclass
@@ -123,6 +124,7 @@ def run_methods(clips: list[Clip], fitters: dict, tracker_factory, methods: Sequ
 
 def _record(run: MethodRuns, clip: Clip, ci: int, i: int, fr, res, dt: float, warm: bool) -> None:
     # One person per benchmark frame; the latency of the call is the person's latency.
+    body = {person.track_id: person.body for person in clip.seq.people}
     for p in range(len(fr.track_ids)):
         r = res[p] if p < len(res) else None
         ok = bool(r is not None and r.fitted and np.isfinite(np.asarray(r.joints3d)).all())
@@ -132,7 +134,7 @@ def _record(run: MethodRuns, clip: Clip, ci: int, i: int, fr, res, dt: float, wa
             pred=np.asarray(r.joints3d, dtype=np.float64) if ok else None,
             gt=fr.joints3d[p], latency_ms=dt, warm=warm,
             iterations=_iterations(r) if r is not None else 0, head_visible=bool(head_vis),
-            params=_params(r) if ok else None))
+            params=_params(r) if ok else None, body=body.get(fr.track_ids[p], "adult")))
 
 
 def _head_conf(fr, layout: str, p: int) -> int:

@@ -96,6 +96,26 @@ def score(run: MethodRuns, actions: Sequence[str]) -> dict:
             sel = cls == v
             out["by_view"][v] = {"frames": int(sel.sum()), "pa_mpjpe_mm": _mean(pa_all[sel]),
                                  "flip_rate": _mean(flip_all[sel]), "head_err_deg": _mean(head_all[sel])}
+    # By body group, where the setting has several (proportions: children, narrow and wide
+    # shoulders, short and long torsos).
+    groups = sorted({r.body for r in run.records})
+    if groups != ["adult"]:
+        out["by_body"] = {}
+        for g in groups:
+            rec = [r for r in ok if r.body == g]
+            entry = {"frames": sum(1 for r in run.records if r.body == g),
+                     "fit_failures": sum(1 for r in run.records if r.body == g and not r.fitted),
+                     "pa_mpjpe_mm": None, "flip_rate": None, "facing_err_deg": None,
+                     "head_err_deg": None}
+            if rec:
+                pred = np.stack([r.pred for r in rec])
+                gt = np.stack([r.gt for r in rec])
+                entry.update(
+                    pa_mpjpe_mm=_mean(np.atleast_1d(M.pa_mpjpe(pred, gt))),
+                    flip_rate=_mean(np.atleast_1d(M.is_flip(pred, gt)).astype(float)),
+                    facing_err_deg=_mean(np.atleast_1d(M.facing_error_deg(pred, gt))),
+                    head_err_deg=_mean(np.atleast_1d(M.head_error_deg(pred, gt))))
+            out["by_body"][g] = entry
     # "mean" over frames of all actions (each action has the same number of frames).
     out["pa_mpjpe_mm"]["mean"] = _mean(all_pa)
     out["pa_mpjpe_sum14_mm"]["mean"] = _mean(all_sum)
@@ -152,6 +172,8 @@ def check_targets(settings: dict, actions: Sequence[str]) -> list[dict]:
                         "figures": {"mfpm": mf["head_err_deg"], "smplify": sp["head_err_deg"],
                                     "reduction": 1 - mf["head_err_deg"] / sp["head_err_deg"]
                                     if sp["head_err_deg"] else None}})
+        if s == "proportions" and "mismatch" in settings and "mfpm" in settings["mismatch"]["methods"]:
+            out += _proportions_targets(mf, settings["mismatch"]["methods"]["mfpm"])
         lat = mf["latency_ms"]
         if lat["cold_p50"] is not None:
             out.append({"setting": s, "target": "cold p50 <= 500 ms (mfpm)",
@@ -160,4 +182,24 @@ def check_targets(settings: dict, actions: Sequence[str]) -> list[dict]:
             w = ms["mfpm_tracking"]["latency_ms"]["warm_p50"]
             out.append({"setting": s, "target": "warm p50 <= 20 ms (mfpm_tracking)",
                         "pass": w <= 20, "figures": {"warm_p50": w}})
+    return out
+
+
+def _proportions_targets(mf: dict, mismatch: dict) -> list[dict]:
+    """Bodies far from the adult mean against the mismatch setting's adults: mfpm PA-MPJPE
+    within 1.2x, children (reported apart) within 1.3x, flips below 1 %."""
+    ref = mismatch["pa_mpjpe_mm"]["mean"]
+    if ref is None or mf["pa_mpjpe_mm"]["mean"] is None:
+        return []
+    out = [{"setting": "proportions", "target": "mfpm PA-MPJPE <= 1.2 x mismatch",
+            "pass": mf["pa_mpjpe_mm"]["mean"] <= 1.2 * ref,
+            "figures": {"proportions": mf["pa_mpjpe_mm"]["mean"], "mismatch": ref,
+                        "ratio": mf["pa_mpjpe_mm"]["mean"] / ref}},
+           {"setting": "proportions", "target": "mfpm flip rate < 1 %",
+            "pass": mf["flip_rate"] < 0.01, "figures": {"mfpm": mf["flip_rate"]}}]
+    child = mf.get("by_body", {}).get("child", {}).get("pa_mpjpe_mm")
+    if child is not None:
+        out.append({"setting": "proportions", "target": "mfpm PA-MPJPE of children <= 1.3 x mismatch",
+                    "pass": child <= 1.3 * ref,
+                    "figures": {"child": child, "mismatch": ref, "ratio": child / ref}})
     return out

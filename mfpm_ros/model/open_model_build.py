@@ -61,6 +61,7 @@ import os
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -121,15 +122,19 @@ LANDMARK_CANDIDATES = 32  # nearest skin vertices a regressor landmark may blend
 # ----------------------------------------------------------------------------------------------
 
 
-def load_anny_model():
+def load_anny_model(local_changes: tuple[str, ...] = ()):
     """The Anny model the open model derives from: game_engine rig, full MakeHuman vertex set
     (`anny-full` keeps the face-less helper vertices, so model vertex i is base-mesh vertex i),
-    float64, dense LBS (deterministic on CPU). Cached in ANNY_CACHE_DIR after the first call."""
+    float64, dense LBS (deterministic on CPU). Cached in ANNY_CACHE_DIR after the first call.
+    ``local_changes``: Anny local-change labels (e.g. ``"measure-shoulder-dist-incr"``) to
+    include as extra blendshapes after the phenotype ones (the open model uses none; the
+    benchmark's bodies of unusual proportions use a few); each variant is cached separately."""
     import anny
     import torch
 
     model = anny.Anny(
-        rig="game_engine", topology="anny-full", skinning_method="lbs"
+        rig="game_engine", topology="anny-full", skinning_method="lbs",
+        local_changes=list(local_changes) if local_changes else "none",
     ).to(torch.float64)
     n = model.template_vertices.shape[0]
     # The helper-vertex and keypoint indices below are base-mesh indices.
@@ -192,14 +197,26 @@ def sample_adult_phenotypes(model, n: int, seed: int):
     return sample_phenotypes(model, ages, seed)
 
 
-def phenotype_coefficients(model, phenotypes):
-    """(n, K) Anny blendshape coefficients of (n, P) phenotypes (no local changes, no facial
-    actions), exactly as Anny's forward computes them."""
+def phenotype_coefficients(model, phenotypes, local_changes=None):
+    """(n, K) Anny blendshape coefficients of (n, P) phenotypes, exactly as Anny's forward
+    computes them: no facial actions, and the model's local changes (`model.local_change_labels`,
+    values (n, L)) at ``local_changes`` (None: all zero)."""
     import torch
 
     n = phenotypes.shape[0]
+    if local_changes is None:
+        local_changes = torch.zeros((n, len(model.local_change_labels)), dtype=model.dtype)
     empty = torch.zeros((n, 0), dtype=model.dtype)
-    return model._get_phenotype_blendshape_coefficients(phenotypes, empty, empty)
+    return model._get_phenotype_blendshape_coefficients(phenotypes, local_changes, empty)
+
+
+def population_sample(model, n: int = NUM_SHAPE_SAMPLES, seed: int = SEED):
+    """The population the shape space is made from: (ages (n,) years, youngest first,
+    coefficients (n, K) of each person on ``model``, adults (n,) bool: aged ADULT_AGE_RANGE)."""
+    ages = population_ages(n)
+    coefficients = phenotype_coefficients(model, sample_phenotypes(model, ages, seed)).numpy()
+    adults = (ages >= ADULT_AGE_RANGE[0]) & (ages < ADULT_AGE_RANGE[1])
+    return ages, coefficients, adults
 
 
 def helper_cubes(model) -> dict[str, np.ndarray]:
@@ -309,6 +326,80 @@ def repose_points(points, heads, bone_weights, rotations, parents):
     blended = np.einsum("pb,bij->pij", bone_weights, rotations)
     return (np.einsum("pij,...pj->...pi", blended, points)
             + np.einsum("pb,...bi->...pi", bone_weights, t))
+
+
+@dataclass(frozen=True, eq=False)
+class OpenRig:
+    """How an Anny body becomes an open-model body: the vertex set (skin, then the helper joint
+    cubes, one per SMPL joint), the skinning, and the fixed A-to-T re-posing. Holds for any
+    Anny model of the same rig and topology (with or without local changes)."""
+    labels: list            # (B,) Anny bone labels
+    parents: list           # (B,) parent of each bone (parents first)
+    skin: np.ndarray        # (n_skin,) base-mesh index of each skin vertex
+    keep: np.ndarray        # (V',) base-mesh index of each open-model vertex
+    faces: np.ndarray       # (F, 3) triangles over the open-model vertices
+    bone_weights: np.ndarray  # (V', B) Anny's skinning (helper cubes rigid with their bone)
+    weights: np.ndarray     # (V', 24) the same summed per SMPL joint
+    tpose_rotations: np.ndarray  # (24, 3, 3) SMPL-axes world rotations of the A-to-T re-posing
+    bone_rotations: np.ndarray   # (B, 3, 3) the same per Anny bone
+
+    @property
+    def n_skin(self) -> int:
+        return len(self.skin)
+
+    def tposed(self, model, coefficients: np.ndarray) -> np.ndarray:
+        """(n, V', 3) open-model vertices (SMPL axes, T-pose) of the Anny bodies with blendshape
+        coefficients (n, K) on ``model``: Anny's own rest shape, re-posed to the T-pose."""
+        tv = _to_smpl_axes(model.template_vertices.numpy())
+        bs = model.blendshapes.numpy()
+        th = _to_smpl_axes(model.template_bone_heads.numpy())
+        bh = model.bone_heads_blendshapes.numpy()
+        rest = tv[self.keep][None] + _to_smpl_axes(
+            np.einsum("nk,kvi->nvi", coefficients, bs[:, self.keep]))
+        heads = th[None] + _to_smpl_axes(np.einsum("nk,kbi->nbi", coefficients, bh))
+        return repose_points(rest, heads, self.bone_weights, self.bone_rotations, self.parents)
+
+
+def open_rig(model, adult_mean_coefficients: np.ndarray) -> OpenRig:
+    """The :class:`OpenRig` of an Anny model, with the A-to-T rotations fixed at the mean
+    adult (Anny coefficients (K,))."""
+    labels = list(model.bone_labels)
+    parents = list(model.bone_parents)
+    assert all(p < b for b, p in enumerate(parents)), "parents must precede children"
+    # The rig must have SMPL's tree: each SMPL joint's bone hangs from its SMPL parent's bone.
+    for j, bone in enumerate(SMPL_BONES):
+        parent = labels[parents[labels.index(bone)]]
+        assert parent == ("Root" if SMPL_PARENTS[j] < 0 else SMPL_BONES[SMPL_PARENTS[j]]), bone
+
+    # --- vertex set: skin (faces kept) then the helper joint cubes, one per SMPL joint.
+    faces_base = skin_faces(model)
+    skin = np.unique(faces_base)
+    cubes = helper_cubes(model)
+    helpers = np.concatenate([cubes[b] for b in SMPL_BONES])
+    keep = np.concatenate([skin, helpers])
+    base_to_new = np.full(model.template_vertices.shape[0], -1)
+    base_to_new[keep] = np.arange(len(keep))
+    faces = base_to_new[faces_base]
+    assert (faces >= 0).all()
+
+    # --- skinning: Anny's weights on skin; helper cubes rigid with the bone they define.
+    W_anny = dense_bone_weights(model)[keep]  # (V', B)
+    n_skin = len(skin)
+    W_anny[n_skin:] = 0.0
+    for j, bone in enumerate(SMPL_BONES):
+        rows = n_skin + 8 * j + np.arange(8)
+        assert len(cubes[bone]) == 8
+        W_anny[rows, labels.index(bone)] = 1.0
+    to_smpl = np.zeros((len(labels), 24))
+    to_smpl[np.arange(len(labels)), [anny_bone_to_smpl(b) for b in labels]] = 1.0
+
+    # --- A -> T rotations, fixed once at the mean adult.
+    th = _to_smpl_axes(model.template_bone_heads.numpy())
+    bh = _to_smpl_axes(model.bone_heads_blendshapes.numpy())  # (K, B, 3)
+    heads_mean = th + np.einsum("k,kbi->bi", adult_mean_coefficients, bh)
+    A_smpl = tpose_rotations(heads_mean, labels)
+    return OpenRig(labels, parents, skin, keep, faces, W_anny, W_anny @ to_smpl, A_smpl,
+                   bone_world_rotations(A_smpl, labels))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -496,52 +587,18 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
     if model is None:
         model = load_anny_model()
     log(f"anny model ready in {time.time() - t0:.1f} s")
-    labels = list(model.bone_labels)
-    parents = list(model.bone_parents)
-    assert all(p < b for b, p in enumerate(parents)), "parents must precede children"
-    # The rig must have SMPL's tree: each SMPL joint's bone hangs from its SMPL parent's bone.
-    for j, bone in enumerate(SMPL_BONES):
-        parent = labels[parents[labels.index(bone)]]
-        assert parent == ("Root" if SMPL_PARENTS[j] < 0 else SMPL_BONES[SMPL_PARENTS[j]]), bone
-
-    # --- vertex set: skin (faces kept) then the helper joint cubes, one per SMPL joint.
-    faces_base = skin_faces(model)
-    skin = np.unique(faces_base)
-    cubes = helper_cubes(model)
-    helpers = np.concatenate([cubes[b] for b in SMPL_BONES])
-    keep = np.concatenate([skin, helpers])
-    base_to_new = np.full(model.template_vertices.shape[0], -1)
-    base_to_new[keep] = np.arange(len(keep))
-    faces = base_to_new[faces_base]
-    assert (faces >= 0).all()
-
-    # --- skinning: Anny's weights on skin; helper cubes rigid with the bone they define.
-    W_anny = dense_bone_weights(model)[keep]  # (V', B)
-    n_skin = len(skin)
-    W_anny[n_skin:] = 0.0
-    for j, bone in enumerate(SMPL_BONES):
-        rows = n_skin + 8 * j + np.arange(8)
-        assert len(cubes[bone]) == 8
-        W_anny[rows, labels.index(bone)] = 1.0
-    to_smpl = np.zeros((len(labels), 24))
-    to_smpl[np.arange(len(labels)), [anny_bone_to_smpl(b) for b in labels]] = 1.0
-    weights = W_anny @ to_smpl  # (V', 24)
+    # --- the population sample (the PCA and the prior are made from it) and the rig.
+    ages, c_sample, adults = population_sample(model)
+    rig = open_rig(model, c_sample[adults].mean(axis=0))
+    keep, n_skin, skin, faces = rig.keep, rig.n_skin, rig.skin, rig.faces
+    W_anny, weights, A_smpl = rig.bone_weights, rig.weights, rig.tpose_rotations
+    parents, A_bones = rig.parents, rig.bone_rotations
 
     # --- rest states in SMPL axes: template and blendshapes (vertices and bone heads).
     tv = _to_smpl_axes(model.template_vertices.numpy())
     bs = _to_smpl_axes(model.blendshapes.numpy())  # (K, V, 3)
     th = _to_smpl_axes(model.template_bone_heads.numpy())
     bh = _to_smpl_axes(model.bone_heads_blendshapes.numpy())  # (K, B, 3)
-
-    # --- the population sample (the PCA and the prior are made from it).
-    ages = population_ages(NUM_SHAPE_SAMPLES)
-    c_sample = phenotype_coefficients(model, sample_phenotypes(model, ages, SEED)).numpy()
-    adults = (ages >= ADULT_AGE_RANGE[0]) & (ages < ADULT_AGE_RANGE[1])
-
-    # --- A -> T rotations, fixed once at the mean adult.
-    heads_mean = th + np.einsum("k,kbi->bi", c_sample[adults].mean(axis=0), bh)
-    A_smpl = tpose_rotations(heads_mean, labels)
-    A_bones = bone_world_rotations(A_smpl, labels)
 
     # The re-posing is linear: apply it to the template and to each blendshape.
     T_template = repose_points(tv[keep], th, W_anny, A_bones, parents)
@@ -577,7 +634,7 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
         log(f"landmark {name}: {len(ids)} vertices, fit rms {1000 * rms:.2f} mm")
 
     height = v_template[:n_skin, 1].max() - v_template[:n_skin, 1].min()
-    log(f"{n_skin} skin + {len(helpers)} helper vertices, {len(faces)} faces, "
+    log(f"{n_skin} skin + {len(keep) - n_skin} helper vertices, {len(faces)} faces, "
         f"height at beta=0 {height:.3f} m; built in {time.time() - t0:.1f} s")
 
     if details is not None:

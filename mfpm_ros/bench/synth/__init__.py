@@ -8,7 +8,8 @@ plus detector-like corruption. Everything is deterministic for a seed.
 API (exact; what the bag writer uses)
 -------------------------------------
 ``make_sequence(name, *, people=1, seconds=None, rate_hz=30.0, layout="body25", seed=0,
-setting="same-model", view_deg=None, start_ns=0, config=None, model=None) -> SynthSequence``
+setting="same-model", view_deg=None, start_ns=0, config=None, model=None, body=None)
+-> SynthSequence``
 
 * ``name``: one of ``SEQUENCES``: the paper's 11 actions ``ACTIONS`` (``"Forward"``,
   ``"Rolling"``, ``"Chatting"``, ``"Sitting"``, ``"Walking"``, ``"Working"``, ``"Boxing"``,
@@ -26,9 +27,14 @@ setting="same-model", view_deg=None, start_ns=0, config=None, model=None) -> Syn
   (bodies the model cannot represent: per-person bone-length changes and a smooth per-vertex
   displacement outside its 10 shape components, every keypoint offset by a few cm from where the
   model's regressor puts it, and ``fit_camera`` with a focal length off by up to
-  +-``MismatchConfig.focal_error``).
+  +-``MismatchConfig.focal_error``), or ``"proportions"`` (bodies far from the adult mean,
+  made by Anny itself and cached, see ``anny_bodies``: children 1.0-1.5 m tall, adults with
+  shoulders 25 % narrower or wider and torsos 15 % shorter or longer for their height; keypoints
+  from the model's regressor on the body's own joints and surface; the true camera).
 * ``view_deg``: camera azimuth measured from person 1's initial facing direction (0 = camera in
   front, 90 = the person's left side, 180 = behind); ``None`` draws one at random.
+* ``body``: ``proportions`` only: which cached body person 1 is (person p: the next ones);
+  None draws one from the seed.
 * ``start_ns``: stamp of frame 0 (frame i is at ``start_ns + round(i * 1e9 / rate_hz)``).
 * ``config``: ``SynthConfig`` (scene, corruption, mismatch settings); ``model``: a loaded
   ``BodyModel`` (default: the open model, loaded once and cached, float64).
@@ -37,7 +43,8 @@ setting="same-model", view_deg=None, start_ns=0, config=None, model=None) -> Syn
 intrinsics, ``PinholeCamera(fx, fy, cx, cy, width, height)`` with ``.K`` (3,3) and
 ``.project(points (...,3)) -> (...,2)``; 1280 x 720, f = 900 px by default), ``fit_camera`` (the intrinsics to
 give the fitter / publish as ``CameraInfo``; equal to ``camera`` in same-model), ``people``
-(list of ``PersonInfo(track_id, betas (10,), enter_s, action)``), ``frames`` (list of
+(list of ``PersonInfo(track_id, betas (10,), enter_s, action, body)``, ``body`` the
+proportions group or ``"adult"``), ``frames`` (list of
 ``SynthFrame``), ``faces`` (F,3) and ``vertices(i) -> list[(V,3)]`` (the true meshes of frame i,
 camera frame, same order as that frame's people; computed on demand).
 

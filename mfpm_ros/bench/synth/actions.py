@@ -9,7 +9,7 @@ import numpy as np
 ACTIONS: tuple[str, ...] = ("Forward", "Rolling", "Chatting", "Sitting", "Walking", "Working",
                             "Boxing", "Batting", "Crouch", "Turn right", "Running")
 SEQUENCES: tuple[str, ...] = ACTIONS + ("demo",)
-SETTINGS: tuple[str, ...] = ("same-model", "mismatch")
+SETTINGS: tuple[str, ...] = ("same-model", "mismatch", "proportions")
 
 
 def mirror_euler(e: np.ndarray) -> np.ndarray:

@@ -26,6 +26,7 @@ class PersonInfo:
     betas: np.ndarray          # (10,)
     enter_s: float
     action: str
+    body: str = "adult"        # proportions: the body's group (anny_bodies.GROUPS)
 
 
 @dataclass
@@ -144,7 +145,7 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
                   rate_hz: float = 30.0, layout: str = "body25", seed: int = 0,
                   setting: str = "same-model", view_deg: float | None = None,
                   start_ns: int = 0, config: SynthConfig | None = None,
-                  model=None) -> SynthSequence:
+                  model=None, body: int | None = None) -> SynthSequence:
     """Generate one sequence (see the module docstring for every field)."""
     import torch
     from mfpm_ros.model.forward import KeypointForward
@@ -165,6 +166,14 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     t = np.arange(n_frames) / rate_hz
     demo = name == "demo"
     mismatch = setting == "mismatch"
+    bodies = None
+    if setting == "proportions":
+        from .anny_bodies import load as load_bodies
+        bodies = load_bodies()
+        if model.num_vertices != bodies.vertices.shape[1]:
+            raise ValueError("the proportions setting's bodies are made for the open body model")
+        if body is None:
+            body = int(_rng(seed, name, "body").integers(len(bodies)))
     srng = _rng(seed, name, "scene")
     drawn_view = float(srng.uniform(0, 360))
     view_deg = drawn_view if view_deg is None else float(view_deg)
@@ -223,14 +232,19 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     for p in range(people):
         prng = _rng(seed, name, p, "shape")
         betas = random_adult_betas(model, prng, cfg)
+        kind = "adult"
+        if bodies is not None:
+            k = (body + p) % len(bodies)
+            betas, kind = bodies.betas[k].copy(), str(bodies.group[k])
         euler, heading, pos = _person_motion(
             name, actions[p], p, t, seed, cfg, enters[p], entries[p],
             face_camera + _rng(seed, name, p, "face").uniform(-30, 30))
         R_root = _rot(1, heading) @ euler_to_matrix(euler[:, 0])        # heading, then lean
         body_pose = matrix_to_axis_angle(euler_to_matrix(euler[:, 1:])).reshape(n_frames, 69)
         mrng = _rng(seed, name, p, "mismatch")
-        pmodel = _perturbed_model(model, mrng, cfg.mismatch, betas) if mismatch else model
-        kf = KeypointForward(pmodel, landmark_names=lm_names) if mismatch else kf_ref
+        pmodel = _perturbed_model(model, mrng, cfg.mismatch, betas) if mismatch else \
+            bodies.model_for(model, k) if bodies is not None else model
+        kf = KeypointForward(pmodel, landmark_names=lm_names) if pmodel is not model else kf_ref
         B = np.repeat(betas[None], n_frames, 0)
         with torch.no_grad():
             out = kf(tb(B), tb(matrix_to_axis_angle(R_root)), tb(body_pose), tb(np.zeros((n_frames, 3))))
@@ -263,7 +277,7 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
             head_fwd=np.einsum("ij,tj->ti", R_cw, rots[:, HEAD_JOINT, :, 2]),    # model +z
             head_left=np.einsum("ij,tj->ti", R_cw, rots[:, HEAD_JOINT, :, 0]),   # model +x
             kf=kf))
-        people_info.append(PersonInfo(str(p + 1), betas, enters[p], actions[p]))
+        people_info.append(PersonInfo(str(p + 1), betas, enters[p], actions[p], kind))
 
     # Per frame: project, decide self-occlusion, corrupt, keep the people a detector would see.
     frames = []
