@@ -44,7 +44,8 @@ $(BENCH_BODIES): mfpm_ros/data/open_body_neutral.npz mfpm_ros/bench/synth/anny_b
 	ANNY_CACHE_DIR=$${ANNY_CACHE_DIR:-$(CURDIR)/.cache/anny} $(PY) -m mfpm_ros.bench.synth.anny_bodies -o $@
 
 node-bench: venv
-	$(PY) -m mfpm_ros.bench.node_bench
+	$(PY) -m mfpm_ros.bench.node_bench --people 1 --json out/node-bench-1.json
+	$(PY) -m mfpm_ros.bench.node_bench --people 2 --json out/node-bench-2.json
 
 soak: venv
 	$(PY) -m mfpm_ros.bags.soak --minutes $(or $(MINUTES),30)
