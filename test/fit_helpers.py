@@ -70,9 +70,13 @@ def person_params(pose: dict, *, betas=None, yaw_deg=0.0, distance=3.0, x=0.0, y
     return np.concatenate([betas, matrix_to_axis_angle(rotation), body_pose(pose), [x, y, distance]])
 
 
-def keypoints_3d(params: np.ndarray, layout: str = "body25") -> np.ndarray:
-    """(85,) -> (K,3) keypoints of ``layout`` in the camera frame, by smplx's full forward."""
-    model, layer = model64()
+def keypoints_3d(params: np.ndarray, layout: str = "body25", model=None) -> np.ndarray:
+    """(85,) -> (K,3) keypoints of ``layout`` in the camera frame, by smplx's full forward
+    (of the default model, or of ``model``: another body on the same skeleton)."""
+    if model is None:
+        model, layer = model64()
+    else:
+        layer = model.smplx_layer()
     p = torch.as_tensor(np.asarray(params, dtype=np.float64)).view(1, 85)
     with torch.no_grad():
         out = layer(betas=p[:, :10], global_orient=p[:, 10:13], body_pose=p[:, 13:82],
@@ -85,9 +89,9 @@ def keypoints_3d(params: np.ndarray, layout: str = "body25") -> np.ndarray:
 
 
 def detections(params: np.ndarray, layout: str = "body25", camera: Camera = CAMERA,
-               noise_px: float = 0.0, seed: int = 0) -> np.ndarray:
+               noise_px: float = 0.0, seed: int = 0, model=None) -> np.ndarray:
     """(K,3) x, y, confidence 1 of the projected keypoints (optionally with Gaussian noise)."""
-    uv = camera.project(keypoints_3d(params, layout))
+    uv = camera.project(keypoints_3d(params, layout, model))
     if noise_px:
         uv = uv + np.random.default_rng(seed).normal(0.0, noise_px, uv.shape)
     return np.concatenate([uv, np.ones((len(uv), 1))], axis=1)

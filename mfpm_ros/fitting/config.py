@@ -99,11 +99,37 @@ class FitConfig:
     # bodies the paper's flip test (E_o) decides instead [measured: a gradient fit of the torso
     # from a frontal start cannot turn the body, cos(yaw) has no slope at yaw = 0].
     yaw_sign_min_deg: float = 20.0
+    # The torso's 2D widths give the turn only for a body of the mean proportions: shoulders
+    # 25 % narrow for the torso read as a 41-degree turn from the front. The cold fit can also
+    # try the turns the same torso gives on a body this many times as wide (both signs when off
+    # axis) and keep the lowest total energy after stage 3 (shape free there). Off by default
+    # [measured: with the shape prior below, stage 3 turns such bodies back by itself; 0.75 and
+    # 0.75/1.25 changed mfpm's PA-MPJPE by +0.1 to +0.2 mm on a 35-frame sample of each
+    # benchmark setting and by +0.7 mm on exact keypoints of Anny's narrow-shouldered adults,
+    # for 25 % more cold-fit time].
+    cold_width_factors: tuple[float, ...] = ()
+    # a turn within this many degrees of one already tried is not tried again [ours]
+    cold_yaw_merge_deg: float = 12.0
+    # Before E_o decides a side-on body's 180-degree turn, the side-on test is redone with the
+    # widths of the shape stage 3 fitted instead of the mean model's; a body that is not side-on
+    # for its own proportions is decided by the total energy like any other [ours].
+    side_on_fitted_shape: bool = True
 
     # --- stage 3: body, SMPLify's annealing ------------------------------------------------------
     # [SMPLify] fit_3d.py: opt_weights = zip([4.04e2, 4.04e2, 57.4, 4.78], [1e2, 5e1, 1e1, .5e1])
     pose_prior_weights: tuple[float, ...] = (404.0, 404.0, 57.4, 4.78)
     shape_prior_weights: tuple[float, ...] = (100.0, 50.0, 10.0, 5.0)
+    # A model whose file carries its shape population (the open model) gets E_beta from it
+    # (priors.population_prior): each age band's covariance widened by ``shape_prior_floor_sd``
+    # per beta (Anny's sampler leaves some directions almost flat, sd down to 0.03; real people
+    # and detectors do not), the whole term times ``shape_prior_strength``. [measured: at
+    # SMPLify's weights the prior held the shape at the mean (a body with 25 % narrow shoulders
+    # was fitted as the mean body turned 25 degrees); floor 1 and a tenth lowered mfpm's
+    # PA-MPJPE on all three benchmark settings (35-frame sample: same-model 67.3 -> 62.5,
+    # mismatch 69.2 -> 65.9, proportions 65.2 -> 55.1 mm), a thirtieth raised it (71.5, 75.2,
+    # 64.9)]. SMPL files (no population: the unit Gaussian) keep SMPLify's weights.
+    shape_prior_strength: float = 0.1
+    shape_prior_floor_sd: float = 1.0
     # [SMPLify] the angle prior weight is 0.317 * the pose prior weight of the stage
     angle_prior_factor: float = 0.317
     # LM iterations per annealing step [measured on noisy synthetic frames: (4,4,4,8) 82.1,
@@ -186,6 +212,8 @@ class FitConfig:
                 len(self.pose_prior_weights) != len(self.body_iterations):
             raise ValueError("pose_prior_weights, shape_prior_weights and body_iterations must "
                              "have one entry per annealing step")
+        if not self.shape_prior_strength > 0 or not self.shape_prior_floor_sd >= 0:
+            raise ValueError("shape_prior_strength must be > 0 and shape_prior_floor_sd >= 0")
         if self.jacobian not in ("exact", "finite_difference"):
             raise ValueError(f"jacobian must be 'exact' or 'finite_difference', not {self.jacobian!r}")
         if self.optimizer not in ("lm", "lbfgs", "adam"):
@@ -204,6 +232,14 @@ class FitConfig:
     @classmethod
     def mfpm_no_head(cls, **overrides) -> "FitConfig":
         return cls(**{"use_head_term": False, **overrides})
+
+    @classmethod
+    def mean_proportions(cls, **overrides) -> "FitConfig":
+        """The cold start before bodies of other proportions were handled: the turn from the
+        mean model's widths alone, the side-on test against them, SMPLify's shape prior
+        strength on the population's bands as they are."""
+        return cls(**{"cold_width_factors": (), "side_on_fitted_shape": False,
+                      "shape_prior_floor_sd": 0.0, "shape_prior_strength": 1.0, **overrides})
 
     def replace(self, **changes) -> "FitConfig":
         return dataclasses.replace(self, **changes)

@@ -148,8 +148,7 @@ class Fitter:
         self.forward = KeypointForward(self.model64)
         self.landmark_names = self.forward.landmark_names
         self.gmm = Pr.load_gmm(gmm_path).to(torch.float64, self.device) if gmm_path else None
-        prior = Pr.population_prior(model)
-        self.shape_prior = prior.to(torch.float64, self.device) if prior is not None else None
+        self._shape_prior_cache: tuple | None = None
         self.spheres = Pr.build_spheres(self.model64).to(torch.float64, self.device)
         lo, hi = Pr.range_limits_rad()
         self.range_lo = torch.as_tensor(lo)
@@ -164,6 +163,16 @@ class Fitter:
         self._output_rotation_joints = torch.as_tensor(keypoint_rotation_joints("body25"))
         surface = model.surface_vertex_count
         self._surface = surface if surface and surface > 0 else model.num_vertices
+
+    @property
+    def shape_prior(self) -> Pr.GMMPrior | None:
+        """E_beta's mixture for this model and the current config (None: |beta|^2)."""
+        key = (self.config.shape_prior_floor_sd, self.config.shape_prior_strength)
+        if self._shape_prior_cache is None or self._shape_prior_cache[0] != key:
+            prior = Pr.population_prior(self.model, *key)
+            self._shape_prior_cache = (key, None if prior is None else
+                                       prior.to(torch.float64, self.device))
+        return self._shape_prior_cache[1]
 
     def neutral_sigma(self, config: FitConfig) -> torch.Tensor:
         """(69,) width of the neutral pull per pose component (see FitConfig)."""
@@ -345,15 +354,24 @@ class Fitter:
         elif cfg.smplify_flip_test:
             turn = start.shoulders_narrow[good].copy()
         yaw = start.yaw[good]
-        off_axis = np.degrees(np.minimum(yaw, np.pi - yaw)) >= cfg.yaw_sign_min_deg
-        # side-on bodies are the orientation stage's: with it off they keep the plain fit
-        mirror = off_axis & ~turn & ~start.side_on[good]
+        # other turns, for bodies whose proportions are not the mean's (and the closed-form
+        # turn's other sign); side-on bodies are the orientation stage's: with it off they keep
+        # the plain fit
+        extra_owner, extra_angle = [], []
+        for b in range(n):
+            if turn[b]:
+                extra_owner.append(b)
+                extra_angle.append(np.pi)
+            elif not start.side_on[good][b]:
+                for y in S.yaw_hypotheses(start.cos_yaw[good][b], cfg):
+                    extra_owner.append(b)
+                    extra_angle.append(y - yaw[b])
+        alt = np.isin(np.arange(n), extra_owner)
         by_e_o = turn if cfg.use_orientation_term else np.zeros(n, bool)
-        alt = turn | mirror
-        owner = list(range(n)) + [b for b in range(n) if alt[b]]
-        angle = np.where(turn, np.pi, -2.0 * yaw)[alt]
-        p = np.concatenate([p0, S.turned_about_vertical(p0[alt], info, angle)]) if alt.any() \
-            else p0
+        owner = list(range(n)) + extra_owner
+        p = np.concatenate([p0, S.turned_about_vertical(p0[extra_owner], info,
+                                                        np.asarray(extra_angle))]) \
+            if extra_owner else p0
         all_targets = FrameTargets(torch.as_tensor(target[people]), torch.as_tensor(weight[people]))
         timing = {"torso": 0.0, "orientation": 0.0, "body": 0.0, "head": 0.0}
         # stage 1 (timed from the closed-form start)
@@ -370,6 +388,12 @@ class Fitter:
         for step in range(steps + 1):
             if pending_e_o and decide_at == step:
                 t2 = time.perf_counter()
+                if cfg.side_on_fitted_shape:
+                    own = self._not_side_on_for_own_shape(info, rows, pending_e_o,
+                                                          start.width_ratios[good])
+                    pending_e_o -= own
+                    pending_total |= own
+            if pending_e_o and decide_at == step:
                 score = S.orientation_energy(self, info, camera, rows.targets, rows.params)
                 no_ends = rows.targets.weight[:, info.end_rows_t].sum(-1) <= 0
                 if bool(no_ends.any()):
@@ -404,6 +428,25 @@ class Fitter:
         self._finish(people, params, targets, info, camera, results, with_vertices, timing,
                      iters, extra={"orientation_candidates": flipped, "alt": rows.rejected},
                      head=cfg.use_head_term)
+
+    def _not_side_on_for_own_shape(self, info, rows, persons: set[int],
+                                   width_ratios: np.ndarray) -> set[int]:
+        """The persons whose 2D torso widths, side-on against the mean model's (width_ratios
+        (n,2)), are not against the widths of the shape their plain row has been fitted to."""
+        people = sorted(persons)
+        betas = rows.params[people][:, BETAS]
+        zero = torch.zeros(len(people), 3, dtype=torch.float64)
+        pose = torch.as_tensor(self.neutral_pose_np).expand(len(people), -1)
+        out = self.forward(betas, zero, pose, zero)
+        rest = (info.regressor[info.torso_rows_t] @ torch.cat([out.joints, out.landmarks], 1))
+        ls, rs, lh, rh = (rest[:, i].numpy() for i in range(4))
+        height = np.linalg.norm(0.5 * (ls + rs) - 0.5 * (lh + rh), axis=-1)
+        own = np.stack([np.linalg.norm(ls - rs, axis=-1) / info.shoulder_width,
+                        np.linalg.norm(lh - rh, axis=-1) / info.hip_width], -1) \
+            / (height / info.torso_height)[:, None]                      # (m,2) vs the mean
+        ratios = width_ratios[people] / own
+        side = np.where(np.isnan(ratios), True, ratios < self.config.side_on_ratio).all(-1)
+        return {b for b, s in zip(people, side) if not s}
 
     def _energy(self, info, camera, targets, params, step: int) -> E.Energy:
         """The stage-3 energy of annealing step ``step`` at params (B,85), per person."""

@@ -15,7 +15,7 @@ SMPL's rest frames are aligned with the body: x = the body's left, y = up, z = f
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -268,15 +268,26 @@ def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float, derivative: b
 
 # --- shape prior ------------------------------------------------------------------------------
 
-def population_prior(model: BodyModel) -> GMMPrior | None:
+def population_prior(model: BodyModel, floor_sd: float = 0.0,
+                     strength: float = 1.0) -> GMMPrior | None:
     """The shape prior of a model whose file carries its population (the open model: a
     Gaussian per age band over its betas, see ``mfpm_ros.model.population``); None when it
-    has none (SMPL files: unit-variance adult PCA betas, whose prior is the unit Gaussian)."""
+    has none (SMPL files: unit-variance adult PCA betas, whose prior is the unit Gaussian).
+
+    ``floor_sd``: every band's covariance plus ``floor_sd^2 I``. The bands are fitted to
+    Anny's sampler, which varies five phenotype sliders at a given age, so each band is nearly
+    flat in the other directions of the 10 (standard deviations down to 0.03); real bodies, and
+    detectors placing their keypoints differently, vary there too.
+    ``strength``: the whole negative log-density times this (covariances divided by it, the
+    components' constants multiplied), i.e. E_beta's weights times ``strength`` for this prior
+    only; the unit Gaussian of SMPL files keeps SMPLify's weights."""
     pop = model.shape_population
     if pop is None:
         return None
-    return gaussian_mixture(f"{model.name} shape population", pop.means, pop.covariances,
-                            pop.weights)
+    covariances = (pop.covariances + floor_sd ** 2 * np.eye(pop.num_betas)) / strength
+    prior = gaussian_mixture(f"{model.name} shape population", pop.means, covariances,
+                             pop.weights)
+    return replace(prior, const=prior.const * strength)
 
 
 def shape_residuals(betas: Tensor, weight: float, prior: GMMPrior | None = None,

@@ -126,6 +126,9 @@ class TorsoInit:
     side_on: np.ndarray        # (P,) MFPM's test: shoulders AND hips narrow
     shoulders_narrow: np.ndarray  # (P,) SMPLify's test: shoulders narrow
     yaw: np.ndarray            # (P,) closed-form turn about the vertical axis, [0, pi]
+    cos_yaw: np.ndarray        # (P,) its cosine before clipping, at the mean proportions
+    width_ratios: np.ndarray   # (P,2) 2D shoulder, hip width / torso height against the mean
+                               # model's (nan: not seen); side-on when both are small
 
 
 def torso_init(info, target: np.ndarray, weight: np.ndarray, camera: Camera, config: FitConfig,
@@ -155,6 +158,8 @@ def torso_init(info, target: np.ndarray, weight: np.ndarray, camera: Camera, con
     side = np.zeros(P, bool)
     narrow = np.zeros(P, bool)
     yaws = np.zeros(P)
+    cos_yaws = np.ones(P)
+    width_ratios = np.full((P, 2), np.nan)
     w3s, w3h, h3 = info.shoulder_width, info.hip_width, info.torso_height
     root = info.rest_root
     centre3 = info.rest_torso_centre
@@ -183,11 +188,14 @@ def torso_init(info, target: np.ndarray, weight: np.ndarray, camera: Camera, con
             den += w3s
             ratios.append(float(np.linalg.norm(t[ls] - t[rs])) / h2 / (w3s / h3))
             narrow[b] = ratios[-1] < config.side_on_ratio
+            width_ratios[b, 0] = ratios[-1]
         if v[2] and v[3]:
             num += float((t[lh] - t[rh]) @ across)
             den += w3h
             ratios.append(float(np.linalg.norm(t[lh] - t[rh])) / h2 / (w3h / h3))
-        cos_yaw = float(np.clip(num / (h2 * den / h3), -1.0, 1.0)) if den > 0 else 1.0
+            width_ratios[b, 1] = ratios[-1]
+        cos_yaws[b] = num / (h2 * den / h3) if den > 0 else 1.0
+        cos_yaw = float(np.clip(cos_yaws[b], -1.0, 1.0))
         yaw = math.acos(cos_yaw)
         side[b] = bool(ratios) and all(r < config.side_on_ratio for r in ratios)
         rotation = about_axis("z", roll) @ UPRIGHT_FACING_CAMERA @ about_axis("y", yaw)
@@ -204,7 +212,26 @@ def torso_init(info, target: np.ndarray, weight: np.ndarray, camera: Camera, con
         ok[b] = np.isfinite(params[b]).all()
         if not ok[b]:
             reason[b] = "torso initialisation not finite"
-    return TorsoInit(ok, reason, params, depth, side, narrow, yaws)
+    return TorsoInit(ok, reason, params, depth, side, narrow, yaws, cos_yaws, width_ratios)
+
+
+def yaw_hypotheses(cos_yaw: float, config: FitConfig) -> list[float]:
+    """The turns (rad, signed) a cold fit tries for a body whose torso gives ``cos_yaw`` at
+    the mean proportions, other than the plain ``acos(cos_yaw)``: the same torso seen on a body
+    whose widths are ``config.cold_width_factors`` times the mean's (``acos(cos_yaw / f)``:
+    narrow shoulders look turned away, wide ones frontal), each with both signs when off-axis
+    (``yaw_sign_min_deg``); turns within ``cold_yaw_merge_deg`` of one already tried are not."""
+    plain = math.acos(float(np.clip(cos_yaw, -1.0, 1.0)))
+    tried = [plain]
+    out = []
+    for f in (1.0,) + tuple(config.cold_width_factors):
+        yaw = math.acos(float(np.clip(cos_yaw / f, -1.0, 1.0)))
+        off_axis = math.degrees(min(yaw, math.pi - yaw)) >= config.yaw_sign_min_deg
+        for y in (yaw, -yaw) if off_axis else (yaw,):
+            if all(abs(y - t) >= math.radians(config.cold_yaw_merge_deg) for t in tried):
+                tried.append(y)
+                out.append(y)
+    return out
 
 
 def turned_about_vertical(params: np.ndarray, info, angle) -> np.ndarray:
