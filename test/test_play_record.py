@@ -8,22 +8,24 @@ from __future__ import annotations
 
 import signal
 import subprocess
+import sys
 from collections import defaultdict
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from mfpm_ros.bags.evaluate import evaluate, read_joint_frames
+from mfpm_ros.bags.evaluate import read_joint_frames
 from mfpm_ros.bags.mcap_io import open_bag
 from mfpm_ros.bags.make_bag import make_bag
-from ros_harness import PYTHON, RosProcess, wait_until
+from mfpm_ros.testing import RosProcess, wait_until
 
 REPO = Path(__file__).resolve().parents[1]
+PYTHON = sys.executable
 BAGS = REPO / "bags"
 # Bounds for a broken run only (model import and load on 2 busy cores, discovery).
 START_TIMEOUT_S = 180.0
 RUN_TIMEOUT_S = 300.0
-NODE_OUTPUTS = ["/mfpm/joints", "/mfpm/smpl", "/mfpm/markers", "/diagnostics"]
 
 
 def play(bag: Path, *args: str) -> list[str]:
@@ -43,7 +45,7 @@ def wait_for_line(process, text: str, timeout_s: float = START_TIMEOUT_S) -> Non
     def seen() -> bool:
         if text in process.output():
             return True
-        process.assert_running()
+        process.check()
         return False
     wait_until(seen, timeout_s, f"'{text}' from {process.command[3:5]}", poll_s=0.1)
 
@@ -78,9 +80,13 @@ def test_play_then_record_keeps_every_byte(short_bag, tmp_path, ros_process):
 
     bag = open_bag(short_bag)
     out = tmp_path / "recorded.mcap"
-    stop_after = [f"--stop-after={t}={bag.count(t)}" for t in sorted(bag.topics)]
-    recorder = ros_process(record(out, "--topics", *sorted(bag.topics), *stop_after))
-    player = ros_process(play(short_bag, "--rate", "4", "--wait-for-subscribers"))
+    # /tf_static's tf2_msgs is not installed with the PyPI wheels: it cannot go over DDS, and
+    # comes into the recording from the file instead (as make demo does it).
+    topics = sorted(t for t in bag.topics if t != "/tf_static")
+    stop_after = [f"--stop-after={t}={bag.count(t)}" for t in topics]
+    recorder = ros_process(record(out, "--topics", *topics, *stop_after,
+                                  "--tf-static-from", str(short_bag)))
+    player = ros_process(play(short_bag, "--rate", "4", "--wait-for-subscribers", "--topics", *topics))
     assert wait_exit(recorder) == 0, recorder.output()
     assert wait_exit(player) == 0, player.output()
     assert "published 360 messages" in player.output()
@@ -88,6 +94,7 @@ def test_play_then_record_keeps_every_byte(short_bag, tmp_path, ros_process):
     # DDS carries the serialized payload padded with zeros to a multiple of 4 bytes, and a raw
     # subscription (like rosbag2's) hands over the padded payload: the bytes sent, then padding.
     sent = {t: [raw + b"\0" * (-len(raw) % 4) for raw in v] for t, v in _raw_by_topic(short_bag).items()}
+    sent["/tf_static"] = _raw_by_topic(short_bag)["/tf_static"]      # copied, not sent
     assert _raw_by_topic(out) == sent
     recorded = open_bag(out)
     for topic, info in bag.topics.items():
@@ -99,15 +106,16 @@ def test_play_then_record_keeps_every_byte(short_bag, tmp_path, ros_process):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_record_and_play_stop_cleanly_on_signals(short_bag, tmp_path, ros_process, ros_node, sig):
+def test_record_and_play_stop_cleanly_on_signals(short_bag, tmp_path, ros_process, ros_endpoint, sig):
     """Stopped mid-stream, the recorder still closes a complete, readable bag."""
     from sensor_msgs.msg import CameraInfo
 
     out = tmp_path / "stopped.mcap"
-    heard = ros_node.collect("/camera_info", CameraInfo)
+    heard = ros_endpoint.collect("/camera_info", CameraInfo)
     recorder = ros_process(record(out, "--topics", "/camera_info"))
     player = ros_process(play(short_bag, "--loop", "--topics", "/camera_info"))
     wait_for_line(recorder, "recording /camera_info")
+    wait_for_line(recorder, "first message on /camera_info")
     wait_until(lambda: len(heard) >= 10, RUN_TIMEOUT_S, "camera_info to flow")
     assert recorder.stop(sig) == 0, log(recorder)
     assert player.stop(sig) == 0, log(player)
@@ -142,40 +150,36 @@ def test_play_skips_types_that_are_not_installed(ros_process, ros_domain):
     assert "skipping /keypoints" in rest.output() and "published 360 messages" in rest.output()
 
 
-def test_play_node_record_reproduces_the_replay(short_bag, tmp_path, ros_process):
-    """bag -> mfpm_play -> mfpm_node (drop_policy none) -> mfpm_record over DDS gives one
-    output per input frame, as many as mfpm_replay writes offline, with the same people."""
+def test_play_node_record_reproduces_the_replay(tmp_path, mfpm_node, record, play_bag):
+    """bag -> mfpm_play -> mfpm_node (drop_policy none) -> recorded over DDS gives, frame for
+    frame, what mfpm_replay writes offline: the same pipeline, the same stamps (a stamped
+    pose_array bag), the same people, the same 3D joints. Through mfpm_ros.testing's fixtures,
+    the harness users get."""
+    from mfpm_ros.testing import assert_frames, assert_stamps_preserved
+
+    bag = tmp_path / "walk.mcap"
+    make_bag(str(bag), sequence="demo", seconds=3.0, input_type="pose_array")
     replayed = tmp_path / "replay.mcap"
-    done = subprocess.run([PYTHON, "-m", "mfpm_ros.bags.replay", str(short_bag), "-o", str(replayed)],
-                          capture_output=True, text=True, cwd=REPO, timeout=RUN_TIMEOUT_S)
+    done = subprocess.run([PYTHON, "-m", "mfpm_ros.bags.replay", str(bag), "-o", str(replayed),
+                           "--no-mesh"], capture_output=True, text=True, cwd=REPO, timeout=RUN_TIMEOUT_S)
     assert done.returncode == 0, done.stderr
-    offline = read_joint_frames(replayed, "/mfpm/joints")
-    frames = open_bag(short_bag).count("/keypoints")
+    offline = {f.stamp_ns: f.joints for f in read_joint_frames(replayed, "/mfpm/joints")}
+    frames = open_bag(bag).count("/keypoints")
     assert len(offline) == frames
 
-    recorded = tmp_path / "live.mcap"
-    # The node is told the bag's camera (fx 900 px) so that a frame fitted before the first
-    # CameraInfo arrives is fitted like the replay fits it.
-    node = ros_process([PYTHON, "-m", "mfpm_ros.ros.node", "--ros-args", "-p", "drop_policy:=none",
-                        "-p", "focal_length_px:=900.0"])
-    recorder = ros_process(record(recorded, "--topics", *NODE_OUTPUTS,
-                                  *(f"--stop-after={t}={frames}" for t in NODE_OUTPUTS[:3]),
-                                  "--stop-when-idle", "30"))
-    for topic in ("/mfpm/joints", "/mfpm/smpl", "/mfpm/markers"):
-        wait_for_line(recorder, f"recording {topic}")
-    player = ros_process(play(short_bag, "--topics", "/camera_info", "/keypoints",
-                              "--wait-for-subscribers"))
-    assert wait_exit(recorder) == 0, recorder.output() + node.output()
-    assert wait_exit(player) == 0, player.output()
-    node.assert_running()
-
-    live = read_joint_frames(recorded, "/mfpm/joints")
-    assert len(live) == len(offline) == frames
-    assert [len(f.joints) for f in live] == [len(f.joints) for f in offline]
-    # Same fits: the live frames, paired by order, are as accurate as the offline ones.
-    truth = read_joint_frames(short_bag, "/ground_truth/joints")
-    online_score = evaluate(live, truth, by="order")
-    offline_score = evaluate(offline, truth, by="stamp")
-    assert online_score.people_matched == offline_score.people_matched
-    assert online_score.mean_pa_mpjpe_mm == pytest.approx(offline_score.mean_pa_mpjpe_mm, abs=5.0)
-    assert open_bag(recorded).count("/mfpm/smpl") == frames
+    # The bag's camera as the node's parameter too, so that a frame fitted before the first
+    # CameraInfo arrives is fitted as the replay fits it.
+    node = mfpm_node(input_type="pose_array", drop_policy="none", focal_length_px=900.0,
+                     publish_mesh=False)
+    outputs = record(["/mfpm/joints", "/mfpm/smpl"])
+    played = play_bag(bag, topics=["/camera_info", "/keypoints"], rate=2.0)
+    assert_frames(node, played, outputs)
+    assert_stamps_preserved(bag, outputs)
+    live = outputs.joint_frames()
+    assert [f.stamp_ns for f in live] == sorted(offline)
+    for frame in live:
+        assert frame.joints.shape == offline[frame.stamp_ns].shape, frame.stamp_ns
+        # One pipeline, fed the same messages in the same order: the same fits, to float32
+        # rounding of the published positions.
+        np.testing.assert_allclose(frame.joints, offline[frame.stamp_ns], atol=1e-4)
+    assert outputs.count("/mfpm/smpl") == frames
