@@ -103,16 +103,17 @@ class FitConfig:
     # 25 % narrow for the torso read as a 41-degree turn from the front. The cold fit can also
     # try the turns the same torso gives on a body this many times as wide (both signs when off
     # axis) and keep the lowest total energy after stage 3 (shape free there). Off by default
-    # [measured: with the shape prior below, stage 3 turns such bodies back by itself; 0.75 and
-    # 0.75/1.25 changed mfpm's PA-MPJPE by +0.1 to +0.2 mm on a 35-frame sample of each
-    # benchmark setting and by +0.7 mm on exact keypoints of Anny's narrow-shouldered adults,
-    # for 25 % more cold-fit time].
+    # [measured: with the shape prior below, stage 3 turns such bodies back by itself; (0.75,
+    # 1.25) changed mfpm's PA-MPJPE by +0.1 to +0.2 mm on a 35-frame sample of each benchmark
+    # setting for 25 % more cold-fit time, (0.75,) by +0.7 mm on exact keypoints of three of
+    # Anny's narrow-shouldered adults].
     cold_width_factors: tuple[float, ...] = ()
     # a turn within this many degrees of one already tried is not tried again [ours]
     cold_yaw_merge_deg: float = 12.0
     # Before E_o decides a side-on body's 180-degree turn, the side-on test is redone with the
     # widths of the shape stage 3 fitted instead of the mean model's; a body that is not side-on
-    # for its own proportions is decided by the total energy like any other [ours].
+    # for its own proportions is decided by the total energy like any other [ours; inside the
+    # 88-frame comparison below, not measured alone].
     side_on_fitted_shape: bool = True
 
     # --- stage 3: body, SMPLify's annealing ------------------------------------------------------
@@ -124,10 +125,11 @@ class FitConfig:
     # per beta (Anny's sampler leaves some directions almost flat, sd down to 0.03; real people
     # and detectors do not), the whole term times ``shape_prior_strength``. [measured: at
     # SMPLify's weights the prior held the shape at the mean (a body with 25 % narrow shoulders
-    # was fitted as the mean body turned 25 degrees); floor 1 and a tenth lowered mfpm's
-    # PA-MPJPE on all three benchmark settings (35-frame sample: same-model 67.3 -> 62.5,
-    # mismatch 69.2 -> 65.9, proportions 65.2 -> 55.1 mm), a thirtieth raised it (71.5, 75.2,
-    # 64.9)]. SMPL files (no population: the unit Gaussian) keep SMPLify's weights.
+    # was fitted as the mean body turned 25 degrees); floor 1 and a tenth lowered mfpm's cold
+    # PA-MPJPE on all three benchmark settings (88 frames each, 11 actions x 8 views: same-model
+    # 72.8 -> 70.3, mismatch 81.4 -> 78.0, proportions 73.1 -> 71.6 mm, its flips 1 -> 0 of 88;
+    # a 35-frame sample at a thirtieth: worse than a tenth on all three)]. SMPL files
+    # (no population: the unit Gaussian) keep SMPLify's weights.
     shape_prior_strength: float = 0.1
     shape_prior_floor_sd: float = 1.0
     # [SMPLify] the angle prior weight is 0.317 * the pose prior weight of the stage
