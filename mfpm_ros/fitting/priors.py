@@ -15,7 +15,7 @@ SMPL's rest frames are aligned with the body: x = the body's left, y = up, z = f
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -260,7 +260,7 @@ def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float, derivative: b
     residuals = weight * torch.cat([math.sqrt(0.5) * chosen, const.sqrt()], dim=-1)
     if not derivative:
         return residuals
-    chol = gmm.chol[best.squeeze(-1)]                                      # (...,69,69)
+    chol = gmm.chol[best.squeeze(-1)]                                      # (...,D,D)
     jacobian = torch.cat([(weight * math.sqrt(0.5)) * chol.transpose(-1, -2),
                           chol.new_zeros(*chol.shape[:-2], 1, chol.shape[-1])], dim=-2)
     return residuals, jacobian
@@ -268,15 +268,26 @@ def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float, derivative: b
 
 # --- shape prior ------------------------------------------------------------------------------
 
-def population_prior(model: BodyModel) -> GMMPrior | None:
+def population_prior(model: BodyModel, floor_sd: float = 0.0,
+                     strength: float = 1.0) -> GMMPrior | None:
     """The shape prior of a model whose file carries its population (the open model: a
     Gaussian per age band over its betas, see ``mfpm_ros.model.population``); None when it
-    has none (SMPL files: unit-variance adult PCA betas, whose prior is the unit Gaussian)."""
+    has none (SMPL files: unit-variance adult PCA betas, whose prior is the unit Gaussian).
+
+    ``floor_sd``: every band's covariance plus ``floor_sd^2 I``. The bands are fitted to
+    Anny's sampler, which varies five phenotype sliders at a given age, so each band is nearly
+    flat in the other directions of the 10 (standard deviations down to 0.03); real bodies, and
+    detectors placing their keypoints differently, vary there too.
+    ``strength``: the whole negative log-density times this (covariances divided by it, the
+    components' constants multiplied), i.e. E_beta's weights times ``strength`` for this prior
+    only; the unit Gaussian of SMPL files keeps SMPLify's weights."""
     pop = model.shape_population
     if pop is None:
         return None
-    return gaussian_mixture(f"{model.name} shape population", pop.means, pop.covariances,
-                            pop.weights)
+    covariances = (pop.covariances + floor_sd ** 2 * np.eye(pop.num_betas)) / strength
+    prior = gaussian_mixture(f"{model.name} shape population", pop.means, covariances,
+                             pop.weights)
+    return replace(prior, const=prior.const * strength)
 
 
 def shape_residuals(betas: Tensor, weight: float, prior: GMMPrior | None = None,
@@ -287,7 +298,8 @@ def shape_residuals(betas: Tensor, weight: float, prior: GMMPrior | None = None,
     + 2 c_k)`` of the best component k, (..., NB + 1); for a single unit Gaussian at 0 that is
     exactly SMPLify's term, so SMPLify's annealed weights keep their meaning: a person as far
     from the people of their own age as one adult sd is from the adult mean costs the same.
-    ``derivative`` (with a population): also the Jacobian (..., NB + 1, NB)."""
+    ``derivative`` (with a population): also the Jacobian (..., NB + 1, NB); without one the
+    Jacobian is ``weight`` times the identity and is left to the caller."""
     if prior is None:
         return weight * betas
     return gmm_residuals(betas, prior, weight * math.sqrt(2.0), derivative=derivative)
