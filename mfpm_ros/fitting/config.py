@@ -105,8 +105,9 @@ class FitConfig:
     # axis) and keep the lowest total energy after stage 3 (shape free there). Off by default
     # [measured: with the shape prior below, stage 3 turns such bodies back by itself; (0.75,
     # 1.25) changed mfpm's PA-MPJPE by +0.1 to +0.2 mm on a 35-frame sample of each benchmark
-    # setting for 25 % more cold-fit time, (0.75,) by +0.7 mm on exact keypoints of three of
-    # Anny's narrow-shouldered adults].
+    # setting for 25 % more cold-fit time; (0.75,) left the 88-frame comparison below unchanged
+    # to 0.1 mm for 8-15 % more, and cost +0.7 mm on exact keypoints of three of Anny's
+    # narrow-shouldered adults].
     cold_width_factors: tuple[float, ...] = ()
     # a turn within this many degrees of one already tried is not tried again [ours]
     cold_yaw_merge_deg: float = 12.0
