@@ -9,7 +9,10 @@ else
 ROS_SOURCE ?= pip
 endif
 STAMP := $(VENV)/.mfpm-installed
-PYTEST_ARGS ?=
+# Two workers, one test file each at a time (a file's nodes are started once per module): the
+# suite waits on node processes and DDS as much as it computes, so 2 cores run it in about
+# half the time. PYTEST_ARGS= runs it in one process.
+PYTEST_ARGS ?= -n 2 --dist loadfile -rfE
 
 .PHONY: venv test demo bench bench-quick bench-bodies open-model node-bench soak clean
 
