@@ -1,0 +1,87 @@
+"""Inference: 2D keypoints of a frame's people -> a body pose per person, in the camera frame.
+
+``Lifter(path=None).lift(keypoints (P,K,3), layout, camera) -> Lift`` with, per person and
+facing hypothesis (most likely first): ``global_orient`` (camera optical frame) and
+``body_pose`` as axis-angle in SMPL's layout, and the shape ``betas`` of the open body model.
+No translation: the lifter sees a scale-free pose; ``placement.solve_translation`` places the
+body from the same keypoints. ``camera``: anything with ``fx, fy, cx, cy`` (the fitter's
+``Camera``).
+
+The batch norms are folded into the linear layers once at load; a lift is then six matrix
+products, the rotation conversions and the feature arithmetic (numpy).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from .features import intrinsics_of, keypoint_features, to_camera
+from .network import NetConfig, decode, fold_batch_norm
+from .weights import default_weights_path, read_weights
+
+__all__ = ["Lift", "Lifter"]
+
+
+@dataclass
+class Lift:
+    """Lifted poses of P people with H facing hypotheses each, most likely first (float64)."""
+    global_orient: np.ndarray    # (P,H,3) axis-angle, camera optical frame
+    body_pose: np.ndarray        # (P,H,69) axis-angle, SMPL order
+    betas: np.ndarray            # (P,NB) open-model shape
+    probability: np.ndarray      # (P,H) the network's belief in each hypothesis
+    orient_matrix: np.ndarray    # (P,H,3,3) global_orient as matrices
+    visible: np.ndarray          # (P,25) which BODY_25 slots the lifter saw
+
+
+class Lifter:
+    """The lifting network loaded from a weights file (default: the packaged
+    ``open_lifter.npz``). A bad file raises ``ModelFileError`` naming it."""
+
+    def __init__(self, path: str | Path | None = None):
+        self.path = Path(path) if path is not None else default_weights_path()
+        net, self.meta = read_weights(self.path)
+        self.config: NetConfig = net.config
+        self._layers = fold_batch_norm(net)
+        self._blocks = net.config.blocks
+
+    def _raw(self, x: torch.Tensor) -> torch.Tensor:
+        layers = self._layers
+        w, b, _ = layers[0]
+        h = torch.relu(torch.addmm(b, x, w.T))
+        for block in range(self._blocks):
+            (w1, b1, _), (w2, b2, _) = layers[1 + 2 * block], layers[2 + 2 * block]
+            h = h + torch.relu(torch.addmm(b2, torch.relu(torch.addmm(b1, h, w1.T)), w2.T))
+        w, b, _ = layers[-1]
+        return torch.addmm(b, h, w.T)
+
+    def lift(self, keypoints, layout: str, camera) -> Lift:
+        kp = np.asarray(keypoints, dtype=np.float64)
+        people = kp.shape[0] if kp.ndim == 3 else 0
+        feats = keypoint_features(kp, layout, intrinsics_of(camera, people))
+        return self.lift_features(feats.vector, feats.ray_rotation, feats.visible)
+
+    def lift_features(self, vector: np.ndarray, ray_rotation: np.ndarray,
+                      visible: np.ndarray) -> Lift:
+        """The same from precomputed :func:`~.features.keypoint_features` (training data)."""
+        with torch.no_grad():
+            out = decode(self._raw(torch.from_numpy(np.ascontiguousarray(vector))), self.config)
+        logits = out["logits"].double().numpy()
+        order = np.argsort(-logits, axis=1, kind="stable")                    # (P,H)
+        rows = np.arange(len(order))[:, None]
+        orient = out["orient"].double().numpy()[rows, order]                  # (P,H,3,3)
+        pose = out["pose"].double().numpy()[rows, order]                      # (P,H,23,3,3)
+        people, hyps = order.shape
+        logits = logits[rows, order]
+        probability = np.exp(logits - logits.max(1, keepdims=True))
+        probability /= probability.sum(1, keepdims=True)
+        orient_cam = to_camera(ray_rotation, orient)
+        rotvec = Rotation.from_matrix(np.concatenate(
+            [orient_cam[:, :, None], pose], 2).reshape(-1, 3, 3), assume_valid=True).as_rotvec().reshape(
+            people, hyps, 24, 3)
+        return Lift(global_orient=rotvec[:, :, 0], body_pose=rotvec[:, :, 1:].reshape(people, hyps, 69),
+                    betas=out["betas"].double().numpy(), probability=probability,
+                    orient_matrix=orient_cam, visible=visible)
