@@ -28,7 +28,7 @@ import numpy as np
 from mfpm_ros.model.keypoints import LAYOUTS
 
 __all__ = ["FEATURES", "LAYOUT_ORDER", "MIN_CONFIDENCE", "Features", "body25_slots",
-           "keypoint_features", "to_camera", "mirror_keypoints", "intrinsics_of"]
+           "keypoint_features", "to_camera", "mirror_keypoints", "mirror_features", "intrinsics_of"]
 
 LAYOUT_ORDER: tuple[str, ...] = ("body25", "coco17", "coco18")
 BODY25 = LAYOUTS["body25"]
@@ -136,3 +136,15 @@ def mirror_keypoints(keypoints: np.ndarray, layout: str, cx: float) -> np.ndarra
     out = np.array(keypoints, dtype=np.float64)[:, _MIRROR[layout]]
     out[..., 0] = 2.0 * cx - out[..., 0]
     return out
+
+
+def mirror_features(vector: np.ndarray) -> np.ndarray:
+    """The feature vectors (P, FEATURES) of the mirrored people (:func:`mirror_keypoints` of the
+    same keypoints, about the principal point): in the ray frame the mirror is x -> -x, so the
+    features follow without recomputing them."""
+    v = np.asarray(vector)
+    swap = _MIRROR["body25"]
+    xy = v[:, :2 * NUM_SLOTS].reshape(len(v), NUM_SLOTS, 2)[:, swap] * np.array([-1.0, 1.0], v.dtype)
+    conf = v[:, 2 * NUM_SLOTS:3 * NUM_SLOTS][:, swap]
+    seen = v[:, 3 * NUM_SLOTS:4 * NUM_SLOTS][:, swap]
+    return np.concatenate([xy.reshape(len(v), -1), conf, seen, v[:, 4 * NUM_SLOTS:]], 1).astype(v.dtype)

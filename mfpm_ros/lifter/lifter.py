@@ -7,6 +7,13 @@ No translation: the lifter sees a scale-free pose; ``placement.solve_translation
 body from the same keypoints. ``camera``: anything with ``fx, fy, cx, cy`` (the fitter's
 ``Camera``).
 
+Mirror symmetry: a person's left/right mirror image is as likely as the person, so the best
+lifter answers a mirrored input with the mirrored pose. The network is run on the input and on
+its mirror image (one batch of 2P) and the two answers are averaged after reflecting the second
+back (:func:`~.network.mirror_raw`, in the linear 6D form, so the average is exact); the
+hypotheses of the two are paired by orientation first. The result is exactly mirror-equivariant
+and averages out part of the network's error (test-time augmentation).
+
 The batch norms are folded into the linear layers once at load; a lift is then six matrix
 products, the rotation conversions and the feature arithmetic (numpy).
 """
@@ -19,8 +26,8 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from .features import intrinsics_of, keypoint_features, to_camera
-from .network import NetConfig, decode, fold_batch_norm
+from .features import intrinsics_of, keypoint_features, mirror_features, to_camera
+from .network import NetConfig, decode, fold_batch_norm, mirror_raw
 from .weights import default_weights_path, read_weights
 
 __all__ = ["Lift", "Lifter"]
@@ -41,7 +48,8 @@ class Lifter:
     """The lifting network loaded from a weights file (default: the packaged
     ``open_lifter.npz``). A bad file raises ``ModelFileError`` naming it."""
 
-    def __init__(self, path: str | Path | None = None):
+    def __init__(self, path: str | Path | None = None, symmetric: bool = True):
+        self.symmetric = symmetric
         self.path = Path(path) if path is not None else default_weights_path()
         net, self.meta = read_weights(self.path)
         self.config: NetConfig = net.config
@@ -58,6 +66,29 @@ class Lifter:
         w, b, _ = layers[-1]
         return torch.addmm(b, h, w.T)
 
+    def _symmetric_raw(self, vector: np.ndarray) -> torch.Tensor:
+        """Raw outputs averaged with those of the mirrored input (module docstring)."""
+        people = len(vector)
+        both = torch.from_numpy(np.ascontiguousarray(np.concatenate([vector, mirror_features(vector)])))
+        raw = self._raw(both)
+        plain, mirrored = raw[:people], mirror_raw(raw[people:], self.config)
+        hyps, per = self.config.hypotheses, self.config.per_hypothesis
+        if hyps == 2:
+            # pair hypotheses by orientation: swap where crossing them matches better
+            orient = lambda r: r[:, :hyps * per].reshape(people, hyps, -1)[:, :, :6]  # noqa: E731
+            a, b = orient(plain), orient(mirrored)
+            same = (a - b).square().sum((1, 2))
+            cross = (a - b.flip(1)).square().sum((1, 2))
+            swap = cross < same
+            if bool(swap.any()):
+                rot = mirrored[:, :hyps * per].reshape(people, hyps, per)
+                logits = mirrored[:, hyps * per:hyps * per + hyps]
+                rot = torch.where(swap[:, None, None], rot.flip(1), rot)
+                logits = torch.where(swap[:, None], logits.flip(1), logits)
+                mirrored = torch.cat([rot.reshape(people, -1), logits,
+                                      mirrored[:, hyps * per + hyps:]], 1)
+        return 0.5 * (plain + mirrored)
+
     def lift(self, keypoints, layout: str, camera) -> Lift:
         kp = np.asarray(keypoints, dtype=np.float64)
         people = kp.shape[0] if kp.ndim == 3 else 0
@@ -68,7 +99,9 @@ class Lifter:
                       visible: np.ndarray) -> Lift:
         """The same from precomputed :func:`~.features.keypoint_features` (training data)."""
         with torch.no_grad():
-            out = decode(self._raw(torch.from_numpy(np.ascontiguousarray(vector))), self.config)
+            raw = self._symmetric_raw(vector) if self.symmetric else \
+                self._raw(torch.from_numpy(np.ascontiguousarray(vector)))
+            out = decode(raw, self.config)
         logits = out["logits"].double().numpy()
         order = np.argsort(-logits, axis=1, kind="stable")                    # (P,H)
         rows = np.arange(len(order))[:, None]

@@ -19,10 +19,13 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import Tensor, nn
 
+from mfpm_ros.model.skeleton import SMPL_JOINT_NAMES, mirrored_joint
+
 from .features import FEATURES
 from .rotations import sixd_to_matrix
 
-__all__ = ["NetConfig", "LifterNet", "NetOutput", "IDENTITY_6D"]
+__all__ = ["NetConfig", "LifterNet", "NetOutput", "IDENTITY_6D", "decode", "mirror_raw",
+           "parameter_count", "fold_batch_norm"]
 
 IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 NUM_BODY_JOINTS = 23
@@ -105,6 +108,23 @@ def decode(raw: Tensor, config: NetConfig) -> NetOutput:
     rest = raw[:, hyps * per:]
     return NetOutput(orient=matrices[:, :, 0], pose=matrices[:, :, 1:],
                      logits=rest[:, :hyps], betas=rest[:, hyps:])
+
+
+# the rotation rows of one hypothesis (orientation, then joints 1..23) of the mirrored body, and
+# the 6D sign change of a reflection through x = 0: M R M with M = diag(-1, 1, 1) has first
+# column -M r1 and second column M r2
+_MIRROR_ROWS = [0] + [SMPL_JOINT_NAMES.index(mirrored_joint(n)) for n in SMPL_JOINT_NAMES[1:]]
+_MIRROR_6D = (1.0, -1.0, -1.0, -1.0, 1.0, 1.0)
+
+
+def mirror_raw(raw: Tensor, config: NetConfig) -> Tensor:
+    """Raw outputs (B, outputs) -> those of the mirrored bodies (rotations reflected and left /
+    right joints exchanged; betas and scores unchanged: the shape space is treated as
+    symmetric)."""
+    hyps, per = config.hypotheses, config.per_hypothesis
+    rot = raw[:, :hyps * per].reshape(len(raw), hyps, 1 + NUM_BODY_JOINTS, 6)
+    rot = rot[:, :, _MIRROR_ROWS] * raw.new_tensor(_MIRROR_6D)
+    return torch.cat([rot.reshape(len(raw), -1), raw[:, hyps * per:]], 1)
 
 
 def parameter_count(net: nn.Module) -> int:
