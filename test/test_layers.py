@@ -21,9 +21,11 @@ LAYERS: dict[str, int] = {
     "mfpm_ros.model": 1,
     "msg_adapters": 2,
     "mfpm_ros.fitting": 2,
+    "mfpm_ros.lifter": 2,            # the lifter the fitter starts from (inference only)
     "mfpm_ros.ros": 3,
     "mfpm_ros.bags": 4,
     "mfpm_ros.bench": 4,
+    "mfpm_ros.lifter.training": 4,   # its training data uses the benchmark's detector model
     "mfpm_ros.tools": 5,
 }
 OURS = ("mfpm_ros", "msg_adapters")

@@ -119,7 +119,7 @@ def keypoint_features(keypoints: np.ndarray, layout: str, intrinsics: np.ndarray
     normalised = offset / scale[:, None, None]
     onehot = np.zeros((people, len(LAYOUT_ORDER)))
     onehot[:, LAYOUT_ORDER.index(layout)] = 1.0
-    vector = np.concatenate([normalised.reshape(people, -1), conf, visible.astype(np.float64),
+    vector = np.concatenate([normalised.reshape(people, 2 * NUM_SLOTS), conf, visible.astype(np.float64),
                              onehot], 1)
     return Features(vector.astype(np.float32), rotation, visible, scale)
 
@@ -147,4 +147,4 @@ def mirror_features(vector: np.ndarray) -> np.ndarray:
     xy = v[:, :2 * NUM_SLOTS].reshape(len(v), NUM_SLOTS, 2)[:, swap] * np.array([-1.0, 1.0], v.dtype)
     conf = v[:, 2 * NUM_SLOTS:3 * NUM_SLOTS][:, swap]
     seen = v[:, 3 * NUM_SLOTS:4 * NUM_SLOTS][:, swap]
-    return np.concatenate([xy.reshape(len(v), -1), conf, seen, v[:, 4 * NUM_SLOTS:]], 1).astype(v.dtype)
+    return np.concatenate([xy.reshape(len(v), 2 * NUM_SLOTS), conf, seen, v[:, 4 * NUM_SLOTS:]], 1).astype(v.dtype)

@@ -75,7 +75,7 @@ class Lifter:
         hyps, per = self.config.hypotheses, self.config.per_hypothesis
         if hyps == 2:
             # pair hypotheses by orientation: swap where crossing them matches better
-            orient = lambda r: r[:, :hyps * per].reshape(people, hyps, -1)[:, :, :6]  # noqa: E731
+            orient = lambda r: r[:, :hyps * per].reshape(people, hyps, per)[:, :, :6]  # noqa: E731
             a, b = orient(plain), orient(mirrored)
             same = (a - b).square().sum((1, 2))
             cross = (a - b.flip(1)).square().sum((1, 2))
@@ -93,6 +93,11 @@ class Lifter:
         kp = np.asarray(keypoints, dtype=np.float64)
         people = kp.shape[0] if kp.ndim == 3 else 0
         feats = keypoint_features(kp, layout, intrinsics_of(camera, people))
+        if people == 0:
+            hyps = self.config.hypotheses
+            return Lift(np.zeros((0, hyps, 3)), np.zeros((0, hyps, 69)),
+                        np.zeros((0, self.config.num_betas)), np.zeros((0, hyps)),
+                        np.zeros((0, hyps, 3, 3)), feats.visible)
         return self.lift_features(feats.vector, feats.ray_rotation, feats.visible)
 
     def lift_features(self, vector: np.ndarray, ray_rotation: np.ndarray,
