@@ -11,7 +11,7 @@ endif
 STAMP := $(VENV)/.mfpm-installed
 PYTEST_ARGS ?=
 
-.PHONY: venv test demo bench bench-quick open-model node-bench soak clean
+.PHONY: venv test demo bench bench-quick open-model lifter node-bench soak clean
 
 venv: $(STAMP)
 
@@ -29,13 +29,29 @@ demo: venv
 open-model: venv
 	ANNY_CACHE_DIR=$${ANNY_CACHE_DIR:-$(CURDIR)/.cache/anny} $(PY) -m mfpm_ros.model.open_model_build -o mfpm_ros/data/open_body_neutral.npz
 
+# The learned initial pose (mfpm_ros/lifter), trained on the CPU from the retargeted CMU corpus's
+# train subjects (out/mocap/cmu_retargeted.npz, see pose-prior): fixed seeds, one trainer thread
+# and one data process, about an hour on 2 idle cores. Prints the loss curve, draws
+# docs/lifter/training.png, writes mfpm_ros/data/open_lifter.npz.
+LIFTER_STEPS ?= 12000
+lifter: venv out/mocap/cmu_retargeted.npz
+	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.lifter.training.train --data mocap --corpus out/mocap/cmu_retargeted.npz --steps $(LIFTER_STEPS) --out mfpm_ros/data/open_lifter.npz --png docs/lifter/training.png
+
 bench: venv
 	$(PY) -m mfpm_ros.bench.cli --setting both --json docs/bench/results.json --plots docs/bench --markdown docs/bench/results.md
 
 bench-quick: venv
 	$(PY) -m mfpm_ros.bench.cli --quick --setting both --json out/bench-quick.json --plots out/bench-quick
 
-node-bench: venv
+node-# The learned initial pose (mfpm_ros/lifter), trained on the CPU from the retargeted CMU corpus's
+# train subjects (out/mocap/cmu_retargeted.npz, see pose-prior): fixed seeds, one trainer thread
+# and one data process, about an hour on 2 idle cores. Prints the loss curve, draws
+# docs/lifter/training.png, writes mfpm_ros/data/open_lifter.npz.
+LIFTER_STEPS ?= 12000
+lifter: venv out/mocap/cmu_retargeted.npz
+	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.lifter.training.train --data mocap --corpus out/mocap/cmu_retargeted.npz --steps $(LIFTER_STEPS) --out mfpm_ros/data/open_lifter.npz --png docs/lifter/training.png
+
+bench: venv
 	$(PY) -m mfpm_ros.bench.node_bench
 
 soak: venv

@@ -108,8 +108,25 @@ def synthetic_bank(subjects=range(24), seconds: float = 12.0, rate_hz: float = 1
                     source="synthetic keyframed actions (mfpm_ros.bench.synth)")
 
 
-def mocap_bank(*args, **kwargs) -> PoseBank:  # filled in when the retargeted corpus lands
-    raise NotImplementedError("the retargeted CMU corpus is not available on this branch yet")
+def mocap_bank(split: str, corpus=None) -> PoseBank:
+    """The poses of one split (``"train"`` or ``"test"``, by subject: the corpus's
+    ``clip_split``, i.e. ``mfpm_ros.mocap.corpus.split_of``) of the retargeted CMU corpus
+    (``mfpm_ros.mocap.dataset``; default ``out/mocap/cmu_retargeted.npz``, which
+    ``make pose-prior`` writes). ``corpus``: a path or the already loaded arrays."""
+    from mfpm_ros.mocap.dataset import load_corpus
+    arrays = corpus if isinstance(corpus, dict) else load_corpus(corpus)
+    split_of_clip = np.asarray(arrays["clip_split"]).astype(str)
+    keep_clip = split_of_clip == split
+    frame_clip = np.asarray(arrays["frame_clip"]).astype(np.int64)
+    keep = keep_clip[frame_clip]
+    clips = tuple(str(c) for c in np.asarray(arrays["clips"]))
+    subjects = np.asarray(arrays["clip_subject"]).astype(np.int64)
+    return PoseBank(
+        global_orient=np.asarray(arrays["global_orient"], dtype=np.float64)[keep],
+        body_pose=np.asarray(arrays["body_pose"], dtype=np.float64)[keep],
+        subject=subjects[frame_clip[keep]], clip=frame_clip[keep], clips=clips,
+        groups=tuple(str(g) for g in np.asarray(arrays["clip_group"])),
+        source=f"CMU motion capture retargeted onto the open body model ({split} subjects)")
 
 
 def sample_betas(model: BodyModel, rng: np.random.Generator, n: int,

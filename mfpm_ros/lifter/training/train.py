@@ -254,19 +254,24 @@ def plot_curve(curve: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def load_banks(data: str) -> tuple[PoseBank, PoseBank]:
-    """(train, test) pose banks: ``mocap`` = the retargeted CMU corpus split by subject,
-    ``synthetic`` = the benchmark's actions (variations 0-23 train, 100-107 test)."""
+def load_banks(data: str, corpus=None) -> tuple[PoseBank, PoseBank]:
+    """(train, test) pose banks: ``mocap`` = the retargeted CMU corpus (``corpus``: its path,
+    default ``out/mocap/cmu_retargeted.npz``) split by subject, ``synthetic`` = the benchmark's
+    actions (variations 0-23 train, 100-107 test)."""
     from .data import mocap_bank, synthetic_bank
     if data == "synthetic":
         return synthetic_bank(range(24)), synthetic_bank(range(100, 108))
-    return mocap_bank("train"), mocap_bank("test")
+    from mfpm_ros.mocap.dataset import load_corpus
+    arrays = load_corpus(corpus)
+    return mocap_bank("train", arrays), mocap_bank("test", arrays)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m mfpm_ros.lifter.training.train",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--data", choices=("mocap", "synthetic"), default="mocap")
+    p.add_argument("--corpus", default=None,
+                   help="retargeted CMU corpus (default out/mocap/cmu_retargeted.npz)")
     p.add_argument("--steps", type=int, default=TrainConfig.steps)
     p.add_argument("--batch", type=int, default=TrainConfig.batch)
     p.add_argument("--seed", type=int, default=TrainConfig.seed)
@@ -282,7 +287,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg = TrainConfig(steps=args.steps, batch=args.batch, seed=args.seed,
                       eval_every=args.eval_every, workers=args.workers)
     net_cfg = NetConfig(width=args.width, blocks=args.blocks, hypotheses=args.hypotheses)
-    train_bank, test_bank = load_banks(args.data)
+    try:
+        train_bank, test_bank = load_banks(args.data, args.corpus)
+    except FileNotFoundError as e:
+        print(f"lifter training: {e}", file=sys.stderr)
+        return 1
     net, meta = train(train_bank, test_bank, cfg, net_cfg, model_path=args.model,
                       log=lambda s: print(s, flush=True))
     meta["command"] = " ".join(["python -m mfpm_ros.lifter.training.train"] + list(
