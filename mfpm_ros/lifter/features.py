@@ -54,7 +54,7 @@ class Features(NamedTuple):
 
 def intrinsics_of(camera, people: int) -> np.ndarray:
     """(P,4) fx, fy, cx, cy from anything with those attributes (fitting's Camera, the
-    synthetic PinholeCamera), repeated for P people."""
+    geometry.Camera), repeated for P people."""
     row = np.array([camera.fx, camera.fy, camera.cx, camera.cy], dtype=np.float64)
     return np.repeat(row[None], people, axis=0)
 

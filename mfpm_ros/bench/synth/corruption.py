@@ -11,7 +11,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .config import CorruptionConfig, PinholeCamera
+from mfpm_ros.geometry import Camera
+
+from .config import CorruptionConfig
 
 _TORSO = ("left_shoulder", "right_shoulder", "right_hip", "left_hip")
 
@@ -125,7 +127,7 @@ def corrupt_batch(clean: np.ndarray, occluded: np.ndarray, image_size: np.ndarra
     return out
 
 
-def corrupt(clean: np.ndarray, occluded: np.ndarray, camera: PinholeCamera, names: Sequence[str],
+def corrupt(clean: np.ndarray, occluded: np.ndarray, camera: Camera, names: Sequence[str],
             rng: np.random.Generator, cfg: CorruptionConfig) -> np.ndarray:
     """Detector-like corruption of one person's clean keypoints (K,3) -> (K,3): the batch of
     one of :func:`corrupt_batch`."""

@@ -30,7 +30,7 @@ import torch
 
 from mfpm_ros.bench.synth.config import CorruptionConfig, SynthConfig
 from mfpm_ros.bench.synth.corruption import corrupt_batch, head_occlusion, torso_occlusion
-from mfpm_ros.bench.synth.motion import axis_angle_to_matrix, matrix_to_axis_angle
+from mfpm_ros.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from mfpm_ros.model.body_model import BodyModel
 from mfpm_ros.model.forward import KeypointForward
 from mfpm_ros.model.keypoints import LAYOUTS, TORSO_POINTS, keypoint_regressor
@@ -89,7 +89,8 @@ def synthetic_bank(subjects=range(24), seconds: float = 12.0, rate_hz: float = 1
     variation (tempo, amplitude, personal offsets, wobble, head turns) of every action. Only for
     runs without the motion-capture corpus: the benchmark's own actions."""
     from mfpm_ros.bench.synth.actions import ACTION_SPECS, ACTIONS
-    from mfpm_ros.bench.synth.motion import action_pose, euler_to_matrix
+    from mfpm_ros.bench.synth.motion import action_pose
+    from mfpm_ros.geometry.rotations import euler_to_matrix
 
     t = np.arange(int(seconds * rate_hz)) / rate_hz
     cfg = SynthConfig()
