@@ -73,6 +73,32 @@ class FitConfig:
                                         # torso pose with the depth prior; 2 leave it free]
     min_torso_px: float = 1.0           # 2D torso height below this (px) is degenerate [ours]
 
+    # --- where a cold fit starts (fitting/init.py) ------------------------------------------------
+    # 'lifter': the learned lifter's pose, shape and facing hypotheses (mfpm_ros.lifter, the role
+    # HMR plays in the paper), placed by least squares on the keypoints; 'torso': the relaxed
+    # neutral pose placed and turned by the torso's closed form (stage 1 below) [paper: HMR]
+    init: str = "lifter"
+    # From the lifter the body stage anneals from SMPLify's last two steps only: the pose is
+    # already bent, and the strongly weighted first steps would pull it back to standing
+    # [measured, see README "Learned initial pose"]
+    lifter_pose_prior_weights: tuple[float, ...] = (57.4, 4.78)
+    lifter_shape_prior_weights: tuple[float, ...] = (10.0, 5.0)
+    lifter_body_iterations: tuple[int, ...] = (3, 6)
+    # ... with a pull towards the lifted pose and shape (residual weight per radian / per unit
+    # beta, the form of the tracker's temporal term): the keypoints alone cannot tell a limb's
+    # depth, the lifter's answer to that is the better guess [measured]
+    lifter_anchor_pose_weight: float = 10.0
+    lifter_anchor_shape_weight: float = 20.0
+    # the orientation test (E_o, side-on people) after this many body steps: the lifted limbs are
+    # already posed, as HMR's are in the paper [measured]
+    lifter_flip_test_after_steps: int = 0
+    # a second candidate also for people the lifter itself is unsure about: its two facing
+    # hypotheses both below this probability [ours]
+    lifter_unsure_probability: float = 0.8
+    # torso-stage iterations from the lifted start (the least-squares placement already fits
+    # the translation to all keypoints) [measured]
+    lifter_torso_iterations: int = 0
+
     # --- stage 1: torso init ------------------------------------------------------------------
     torso_iterations: int = 8           # [measured] LM converges in 3-6 on clean input
     # Depth regulariser towards the similar-triangles estimate f * H_3d / H_2d; SMPLify's camera
@@ -186,6 +212,13 @@ class FitConfig:
                 len(self.pose_prior_weights) != len(self.body_iterations):
             raise ValueError("pose_prior_weights, shape_prior_weights and body_iterations must "
                              "have one entry per annealing step")
+        if len(self.lifter_pose_prior_weights) != len(self.lifter_shape_prior_weights) or \
+                len(self.lifter_pose_prior_weights) != len(self.lifter_body_iterations):
+            raise ValueError("lifter_pose_prior_weights, lifter_shape_prior_weights and "
+                             "lifter_body_iterations must have one entry per annealing step")
+        from .init import INIT_CHOICES
+        if self.init not in INIT_CHOICES:
+            raise ValueError(f"init must be one of {', '.join(INIT_CHOICES)}, not {self.init!r}")
         if self.jacobian not in ("exact", "finite_difference"):
             raise ValueError(f"jacobian must be 'exact' or 'finite_difference', not {self.jacobian!r}")
         if self.optimizer not in ("lm", "lbfgs", "adam"):
@@ -193,6 +226,9 @@ class FitConfig:
         self.pose_prior_weights = tuple(float(w) for w in self.pose_prior_weights)
         self.shape_prior_weights = tuple(float(w) for w in self.shape_prior_weights)
         self.body_iterations = tuple(int(n) for n in self.body_iterations)
+        self.lifter_pose_prior_weights = tuple(float(w) for w in self.lifter_pose_prior_weights)
+        self.lifter_shape_prior_weights = tuple(float(w) for w in self.lifter_shape_prior_weights)
+        self.lifter_body_iterations = tuple(int(n) for n in self.lifter_body_iterations)
 
     # --- presets for the benchmark's methods ----------------------------------------------------------
     @classmethod

@@ -27,6 +27,7 @@ from mfpm_ros.model.keypoints import (END_POINTS, HEAD_POINTS, LAYOUTS, TORSO_PO
                          keypoint_regressor, keypoint_rotation_joints)
 from mfpm_ros.geometry import Camera
 from . import energy as E
+from . import init as I
 from . import priors as Pr
 from . import stages as S
 from .config import FitConfig
@@ -151,7 +152,7 @@ class Fitter:
     """
 
     def __init__(self, model: BodyModel, config: FitConfig | None = None,
-                 gmm_path: str | None = None, device: str = "cpu") -> None:
+                 gmm_path: str | None = None, device: str = "cpu", lifter=None) -> None:
         self.model = model
         self.config = config if config is not None else FitConfig()
         self.device = torch.device(device)
@@ -173,6 +174,29 @@ class Fitter:
         self._output_rotation_joints = torch.as_tensor(keypoint_rotation_joints("body25"))
         surface = model.surface_vertex_count
         self._surface = surface if surface and surface > 0 else model.num_vertices
+        # the learned initial pose (config.init == 'lifter'): a Lifter, a weights path, or None
+        # for the packaged weights; loaded now when it is used (a bad file fails here, naming it)
+        self._lifter = lifter
+        if self.config.init == "lifter":
+            self.lifter  # noqa: B018
+
+    @property
+    def lifter(self):
+        """The lifter cold fits start from (loaded on first use; ``ModelFileError`` for a bad
+        weights file)."""
+        if self._lifter is None or isinstance(self._lifter, (str, bytes)) or hasattr(
+                self._lifter, "__fspath__"):
+            from mfpm_ros.lifter import Lifter
+            self._lifter = Lifter(self._lifter)
+        return self._lifter
+
+    @property
+    def lifter_shapes_apply(self) -> bool:
+        """Whether the lifter's betas mean something on this model: it is the body model the
+        lifter was trained on (else cold fits start from the mean shape)."""
+        meta = getattr(self.lifter, "meta", {})
+        return meta.get("body_model") == self.model.name and \
+            self.model.num_betas == self.lifter.config.num_betas
 
     def neutral_sigma(self, config: FitConfig) -> torch.Tensor:
         """(69,) width of the neutral pull per pose component (see FitConfig)."""
@@ -340,42 +364,25 @@ class Fitter:
             return
         people = [ids[k] for k in good]
         n = len(people)
-        p0 = start.params[good]
-        depth = start.depth[good]
-        # Orientation candidates (a second row per person that has one):
-        # * side-on and MFPM's stage 2 on: the paper's 180-degree turn, decided by E_o;
-        # * SMPLify's test instead: the 180-degree turn when the shoulders are narrow, decided
-        #   by the total energy after stage 3;
-        # * otherwise, for an oblique view: the other sign of the closed-form turn (the torso
-        #   cannot tell them apart), decided by the total energy after stage 3.
-        turn = np.zeros(n, bool)
-        if cfg.use_orientation_term and len(info.end_rows_t):
-            turn = start.side_on[good].copy()
-        elif cfg.smplify_flip_test:
-            turn = start.shoulders_narrow[good].copy()
-        yaw = start.yaw[good]
-        off_axis = np.degrees(np.minimum(yaw, np.pi - yaw)) >= cfg.yaw_sign_min_deg
-        # side-on bodies are the orientation stage's: with it off they keep the plain fit
-        mirror = off_axis & ~turn & ~start.side_on[good]
-        by_e_o = turn if cfg.use_orientation_term else np.zeros(n, bool)
-        alt = turn | mirror
-        owner = list(range(n)) + [b for b in range(n) if alt[b]]
-        angle = np.where(turn, np.pi, -2.0 * yaw)[alt]
-        p = np.concatenate([p0, S.turned_about_vertical(p0[alt], info, angle)]) if alt.any() \
-            else p0
+        begin = I.cold_start(self, info, camera, target[people], weight[people], start, good, cfg)
+        owner, alt, by_e_o = begin.owner, begin.second, begin.by_e_o
+        body_cfg = I.body_config(cfg)
         all_targets = FrameTargets(torch.as_tensor(target[people]), torch.as_tensor(weight[people]))
         timing = {"torso": 0.0, "orientation": 0.0, "body": 0.0, "head": 0.0}
         # stage 1 (timed from the closed-form start)
         targets = all_targets.select(torch.as_tensor(owner))
-        params, used = S.torso_stage(self, info, camera, targets, torch.as_tensor(p),
-                                     torch.as_tensor(depth[owner]), cfg)
+        params, used = S.torso_stage(self, info, camera, targets, torch.as_tensor(begin.params),
+                                     torch.as_tensor(begin.depth), body_cfg)
         timing["torso"] = (time.perf_counter() - t0) * 1e3
         rows = S.Candidates(n, owner, params, targets, used)
+        if begin.anchor is not None:
+            rows.anchor = torch.as_tensor(begin.anchor)
+        anchor_weights = I.anchor_weights(cfg)
         pending_e_o = {b for b in range(n) if alt[b] and by_e_o[b]}
         pending_total = {b for b in range(n) if alt[b] and not by_e_o[b]}
         # stage 3, with the MFPM orientation decision after `flip_test_after_steps` steps
-        steps = len(cfg.pose_prior_weights)
-        decide_at = min(max(cfg.flip_test_after_steps, 0), steps)
+        steps = len(body_cfg.pose_prior_weights)
+        decide_at = min(max(body_cfg.flip_test_after_steps, 0), steps)
         for step in range(steps + 1):
             if pending_e_o and decide_at == step:
                 t2 = time.perf_counter()
@@ -384,7 +391,7 @@ class Fitter:
                 if bool(no_ends.any()):
                     # no wrist or ankle seen: E_o cannot tell; the fit's E_B decides instead
                     e_b = self._energy(info, camera, rows.targets, rows.params,
-                                       min(step, steps - 1)).terms()["joints"]
+                                       min(step, steps - 1), body_cfg).terms()["joints"]
                     score = torch.where(no_ends, e_b, score)
                 rows.decide(pending_e_o, score, "orientation_other")
                 pending_e_o = set()
@@ -393,13 +400,15 @@ class Fitter:
                 break
             t2 = time.perf_counter()
             rows.params, used, rows.damping = S.body_step(
-                self, info, camera, rows.targets, rows.params, cfg, step, rows.damping)
+                self, info, camera, rows.targets, rows.params, body_cfg, step, rows.damping,
+                anchor=None if rows.anchor is None else (rows.anchor, anchor_weights))
             rows.body_iterations = rows.body_iterations + used
             timing["body"] += (time.perf_counter() - t2) * 1e3
         if pending_total:
             # both signs / both orientations fully fitted: the lower total energy is kept
             t2 = time.perf_counter()
-            total = self._energy(info, camera, rows.targets, rows.params, steps - 1).total()
+            total = self._energy(info, camera, rows.targets, rows.params, steps - 1,
+                                 body_cfg).total()
             rows.decide(pending_total, total, "total_other")
             timing["orientation"] += (time.perf_counter() - t2) * 1e3
         params, targets = rows.params, rows.targets
@@ -414,10 +423,12 @@ class Fitter:
                      iters, extra={"orientation_candidates": flipped, "alt": rows.rejected},
                      head=cfg.use_head_term)
 
-    def _energy(self, info, camera, targets, params, step: int) -> E.Energy:
-        """The stage-3 energy of annealing step ``step`` at params (B,85), per person."""
+    def _energy(self, info, camera, targets, params, step: int,
+                config: FitConfig | None = None) -> E.Energy:
+        """The stage-3 energy of annealing step ``step`` (of ``config``'s schedule, default the
+        fitter's) at params (B,85), per person."""
         terms = TermsAt(self, info, camera, targets, params.unsqueeze(0))
-        energy = S.body_energy(terms, self.config, step)
+        energy = S.body_energy(terms, config or self.config, step)
         return E.Energy({name: r[0] for name, r in energy.blocks.items()})
 
     # warm: final stage only

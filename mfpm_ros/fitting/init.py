@@ -1,11 +1,23 @@
 """Where a cold fit starts: the learned lifter (``init="lifter"``, the default) or the torso's
-closed form (``init="torso"``, ``stages.torso_init``).
+closed form (``init="torso"``), and the candidate orientations the fit carries from there.
 
 The paper starts MFPM from HMR's pose and camera; the lifter (``mfpm_ros.lifter``) plays that
-role from the keypoints alone. :func:`lifted_start` turns its output into the fitter's start
-parameters: every facing hypothesis of every person, posed with the lifted rotations (and, on
-the open body model, the lifted shape), placed by the least-squares translation that projects
-its keypoints onto the detections (``mfpm_ros.lifter.placement``).
+role from the keypoints alone. :func:`lifted_start` turns its output into start parameters:
+every facing hypothesis of every person, posed with the lifted rotations (and, on the open body
+model it was trained on, the lifted shape), placed by the least-squares translation that
+projects its keypoints onto the detections (``mfpm_ros.lifter.placement``).
+
+:func:`cold_start` builds the rows of a cold fit's batch for either start (:class:`ColdStart`):
+one row per person, then a second candidate orientation for some of them, decided by MFPM's
+E_o (stage 2) or by the total energy after the body stage:
+
+* from the torso: the 180-degree turn for side-on people (MFPM's test; SMPLify's
+  shoulder test instead when the orientation term is off), else, for oblique views, the other
+  sign of the closed-form turn (the torso cannot tell them apart);
+* from the lifter: for people side-on (as above) or whose lifted facing is unsure, the lifter's
+  second hypothesis when it faces the other way (more than 90 degrees off), else the 180-degree
+  turn of the first; both decided by E_o. The body stage then anneals from a shorter schedule
+  (:func:`body_config`) with a pull towards the lifted start (``ColdStart.anchor``).
 """
 from __future__ import annotations
 
@@ -13,9 +25,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import stages as S
+from .config import FitConfig
+
 INIT_CHOICES: tuple[str, ...] = ("lifter", "torso")
 
-__all__ = ["INIT_CHOICES", "LiftedStart", "lifted_start", "facing_angle_deg"]
+__all__ = ["INIT_CHOICES", "LiftedStart", "ColdStart", "lifted_start", "cold_start",
+           "body_config", "facing_angle_deg"]
 
 
 @dataclass
@@ -24,6 +40,18 @@ class LiftedStart:
     params: np.ndarray           # (P,H,85) betas, global_orient, body_pose, transl
     probability: np.ndarray      # (P,H)
     facing_deg: np.ndarray       # (P,) angle between the facings of hypotheses 0 and 1 (0 if H=1)
+
+
+@dataclass
+class ColdStart:
+    """The candidate rows of n people's cold fit: the n people's first candidates in order,
+    then the second ones (``owner[c]``: the person of row c)."""
+    params: np.ndarray           # (rows,85)
+    owner: list[int]
+    depth: np.ndarray            # (rows,) depth the torso stage is pulled towards (m)
+    second: np.ndarray           # (n,) bool: the person has a second candidate
+    by_e_o: np.ndarray           # (n,) bool: decided by E_o (else by the total energy)
+    anchor: np.ndarray | None    # (rows,85) the lifted start to pull towards; None from the torso
 
 
 def facing_angle_deg(orient_a: np.ndarray, orient_b: np.ndarray) -> np.ndarray:
@@ -56,3 +84,78 @@ def lifted_start(lifter, forward, regressor, target: np.ndarray, weight: np.ndar
     facing = facing_angle_deg(lift.orient_matrix[:, 0], lift.orient_matrix[:, 1]) if hyps > 1 \
         else np.zeros(len(target))
     return LiftedStart(params, lift.probability, facing)
+
+
+def _with_second(first: np.ndarray, second_rows: np.ndarray, second: np.ndarray):
+    owner = list(range(len(first))) + [b for b in range(len(first)) if second[b]]
+    params = np.concatenate([first, second_rows]) if second.any() else first
+    return params, owner
+
+
+def cold_start(fitter, info, camera, target: np.ndarray, weight: np.ndarray,
+               torso: S.TorsoInit, good: list[int], config: FitConfig) -> ColdStart:
+    """The candidate rows of the people ``good`` of ``torso`` (the closed-form torso start of
+    a frame's cold people; ``good`` the ones it could start), with detections ``target``
+    (n,K,2), ``weight`` (n,K) of those n people; module docstring."""
+    n = len(good)
+    torso = S.TorsoInit(ok=torso.ok[good], reason=[torso.reason[k] for k in good],
+                        params=torso.params[good], depth=torso.depth[good],
+                        side_on=torso.side_on[good], shoulders_narrow=torso.shoulders_narrow[good],
+                        yaw=torso.yaw[good])
+    side_on = torso.side_on
+    if config.use_orientation_term and len(info.end_rows_t):
+        turn = side_on.copy()
+    elif config.smplify_flip_test:
+        turn = torso.shoulders_narrow.copy()
+    else:
+        turn = np.zeros(n, bool)
+    by_e_o = turn if config.use_orientation_term else np.zeros(n, bool)
+    if config.init == "lifter":
+        lifted = lifted_start(fitter.lifter, fitter.forward, info.regressor, target, weight,
+                              camera, info.name, fitter.lifter_shapes_apply)
+        first = lifted.params[:, 0]
+        if config.use_orientation_term and len(info.end_rows_t):
+            unsure = lifted.probability[:, 0] < config.lifter_unsure_probability
+            second = by_e_o = side_on | unsure
+        else:
+            second = turn              # SMPLify's test: decided by the total energy
+        other_way = lifted.facing_deg > 90.0 if lifted.params.shape[1] > 1 else np.zeros(n, bool)
+        turned = S.turned_about_vertical(first[second], info, np.pi)
+        alternative = np.where(other_way[second, None], lifted.params[second, -1], turned)
+        params, owner = _with_second(first, alternative, second)
+        depth = np.maximum(params[:, -1] + info.rest_root[2], 1e-2)
+        return ColdStart(params, owner, depth, second, by_e_o, anchor=params.copy())
+    yaw = torso.yaw
+    off_axis = np.degrees(np.minimum(yaw, np.pi - yaw)) >= config.yaw_sign_min_deg
+    # side-on bodies are the orientation stage's: with it off they keep the plain fit
+    mirror = off_axis & ~turn & ~side_on
+    second = turn | mirror
+    angle = np.where(turn, np.pi, -2.0 * yaw)[second]
+    params, owner = _with_second(torso.params,
+                                 S.turned_about_vertical(torso.params[second], info, angle), second)
+    return ColdStart(params, owner, torso.depth[owner], second, by_e_o, anchor=None)
+
+
+def body_config(config: FitConfig) -> FitConfig:
+    """The configuration the body stage runs with from the lifter: its shorter annealing
+    schedule and orientation-test step (the torso start keeps SMPLify's)."""
+    if config.init != "lifter":
+        return config
+    return config.replace(pose_prior_weights=config.lifter_pose_prior_weights,
+                          shape_prior_weights=config.lifter_shape_prior_weights,
+                          body_iterations=config.lifter_body_iterations,
+                          flip_test_after_steps=config.lifter_flip_test_after_steps,
+                          torso_iterations=config.lifter_torso_iterations)
+
+
+def anchor_weights(config: FitConfig):
+    """(85,) residual weights of the pull towards the lifted start: pose and orientation per
+    radian, shape per unit beta, none on the translation (its depth is the least certain)."""
+    import torch
+
+    from .objective import ORIENT, POSE
+    w = torch.zeros(85, dtype=torch.float64)
+    w[:10] = config.lifter_anchor_shape_weight
+    w[ORIENT] = config.lifter_anchor_pose_weight
+    w[POSE] = config.lifter_anchor_pose_weight
+    return w

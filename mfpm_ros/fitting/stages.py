@@ -224,7 +224,10 @@ def turned_about_vertical(params: np.ndarray, info, angle) -> np.ndarray:
 def torso_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, depth: Tensor,
                 config: FitConfig):
     """Stage 1: global orientation + translation on the 4 torso joints (+ a weak depth prior
-    towards the similar-triangles estimate, as in SMPLify's camera init)."""
+    towards the similar-triangles estimate, as in SMPLify's camera init). None with
+    ``config.torso_iterations`` 0 (a start placed on all keypoints already)."""
+    if config.torso_iterations <= 0:
+        return params, torch.zeros(len(params), dtype=torch.long)
     free = torch.arange(ORIENT.start, ORIENT.stop).tolist() + \
         torch.arange(TRANSL.start, TRANSL.stop).tolist()
     free = torch.as_tensor(free)
@@ -239,12 +242,16 @@ def torso_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, dep
 # --- stage 3 ----------------------------------------------------------------------------------
 
 def body_step(fitter, info, camera, targets: FrameTargets, params: Tensor, config: FitConfig,
-              step: int, damping: Tensor | None = None):
+              step: int, damping: Tensor | None = None, anchor: tuple[Tensor, Tensor] | None = None):
     """One annealing step of stage 3 over shape, orientation, translation and the body joints
-    the layout's keypoints can see (neck and head wait for stage 4)."""
+    the layout's keypoints can see (neck and head wait for stage 4). ``anchor``: (start (B,85),
+    weights (85,)), a pull towards the lifter's start (the tracker's temporal term's form)."""
     free = info.body_free
-    objective = Objective(fitter, info, camera, targets, params, free,
-                          lambda t: body_energy(t, config, step))
+    if anchor is None:
+        energy = lambda t: body_energy(t, config, step)  # noqa: E731
+    else:
+        energy = lambda t: body_energy(t, config, step) + t.E_temporal(*anchor)  # noqa: E731
+    objective = Objective(fitter, info, camera, targets, params, free, energy)
     x, _, used, damping = solve(objective, params[:, free], config.body_iterations[step], config,
                                 damping)
     out = params.clone()
@@ -292,6 +299,7 @@ class Candidates:
         self.torso_iterations = torso_iterations      # (rows,)
         self.body_iterations = torch.zeros(len(owner), dtype=torch.long)
         self.damping: Tensor | None = None            # LM's, carried through the annealing
+        self.anchor: Tensor | None = None             # (rows, 85) the lifted start, if any
         # per person, the rejected candidate's score: (kind, value) once decided
         self.rejected: list[tuple[str, float] | None] = [None] * n
 
@@ -310,6 +318,8 @@ class Candidates:
         self.body_iterations = self.body_iterations[index]
         if self.damping is not None:
             self.damping = self.damping[index]
+        if self.anchor is not None:
+            self.anchor = self.anchor[index]
         self.targets = self.targets.select(index)
         self.owner = [self.owner[c] for c in order]
 
