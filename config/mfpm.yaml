@@ -23,6 +23,10 @@ mfpm:
     # MFPM energy terms.
     use_head_term: true
     use_orientation_term: true
+    # Where a cold fit (a new person, a lost track) starts: lifter = the learned initial pose
+    # from the keypoints (mfpm_ros/data/open_lifter.npz) | torso = a neutral pose placed by the
+    # shoulders and hips.
+    init: lifter
     # Mesh markers (namespace `mesh`), at most mesh_rate_hz so the mesh never caps the joint rate.
     publish_mesh: true
     mesh_rate_hz: 10.0

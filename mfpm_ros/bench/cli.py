@@ -63,6 +63,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--methods", default=None, help=f"comma-separated subset of {','.join(METHODS)}")
     p.add_argument("--threads", type=int, default=None,
                    help="torch threads for the fits (default: FitConfig.threads, the fitter's own choice)")
+    p.add_argument("--init", choices=("lifter", "torso"), default="lifter",
+                   help="where the methods' cold fits start (mfpm_init_torso always from the "
+                        "torso; left out with --init torso, where it is mfpm)")
     p.add_argument("--markdown", metavar="PATH", help="also write the tables to this file")
     p.add_argument("--verbose", action="store_true",
                    help="one line per action on stderr (for runs without a terminal)")
@@ -77,6 +80,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         bad = [m for m in methods if m not in METHODS]
         if bad or any(a == "demo" for a in actions):
             raise ValueError(f"unknown method(s) {bad}" if bad else "demo is not an action")
+        if args.init == "torso":
+            methods = [m for m in methods if m not in ("mfpm_init_torso", "lifter_only")]
     except ValueError as e:
         print(f"mfpm_bench: {e}", file=sys.stderr)
         return 2
@@ -95,9 +100,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     t_start = time.perf_counter()
     cpu_start = time.process_time()
     fit_model = load_body_model()
-    over = {} if args.threads is None else {"threads": max(1, args.threads)}
+    over = {"init": args.init, **({} if args.threads is None else {"threads": max(1, args.threads)})}
     configs = {"smplify": FitConfig.smplify(**over), "mfpm_no_head": FitConfig.mfpm_no_head(**over),
-               "mfpm": FitConfig(**over), "mfpm_tracking": FitConfig(**over)}
+               "mfpm": FitConfig(**over), "mfpm_tracking": FitConfig(**over),
+               "mfpm_init_torso": FitConfig(**{**over, "init": "torso"}),
+               "lifter_only": FitConfig.lifter_only(**{k: v for k, v in over.items() if k != "init"})}
     digest = source_digest()            # the code this run uses, before anything can change
     fitters = {m: Fitter(fit_model, configs[m]) for m in methods}
     tracker_factory = (lambda: Tracker(fitters["mfpm_tracking"], TrackerConfig())) \
@@ -153,7 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "machine": _machine(), "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
         "numpy": np.__version__, "seed": args.seed, "quick": bool(args.quick),
         "rate_hz": RATE_HZ, "eval_stride": STRIDE, "model": getattr(fit_model, "name", "?"),
-        "layout": "body25", "elapsed_s": round(time.perf_counter() - t_start, 1),
+        "layout": "body25", "init": args.init, "elapsed_s": round(time.perf_counter() - t_start, 1),
         # CPU time of this process (all threads): less sensitive than wall time to other
         # programs on a shared machine, though spinning worker threads inflate it.
         "cpu_s": round(time.process_time() - cpu_start, 1),

@@ -9,8 +9,11 @@ import numpy as np
 from mfpm_ros.bench.synth import ACTIONS, SETTINGS, make_sequence
 
 
-METHODS: tuple[str, ...] = ("smplify", "mfpm_no_head", "mfpm", "mfpm_tracking")
-COLD_METHODS: tuple[str, ...] = ("smplify", "mfpm_no_head", "mfpm")
+# lifter_only: the learned initial pose, no optimisation; mfpm_init_torso: mfpm with its cold
+# start from the torso instead of the lifter (the other methods start as --init says)
+METHODS: tuple[str, ...] = ("lifter_only", "smplify", "mfpm_no_head", "mfpm_init_torso", "mfpm",
+                            "mfpm_tracking")
+COLD_METHODS: tuple[str, ...] = ("lifter_only", "smplify", "mfpm_no_head", "mfpm_init_torso", "mfpm")
 RATE_HZ = 30.0          # the clips run at camera rate so the tracker sees real frame-to-frame motion
 STRIDE = 3              # every 3rd frame is evaluated (10 Hz): cold fits dominate the run time
 HEAD_POINTS25 = (0, 15, 16, 17, 18)   # BODY_25 nose, eyes, ears

@@ -121,11 +121,30 @@ def score(run: MethodRuns, actions: Sequence[str]) -> dict:
     return out
 
 
+def lifter_targets(setting: str, ms: dict) -> list[dict]:
+    """The learned initial pose's targets: mfpm from the lifter at least 15 % below mfpm from
+    the torso, its cold fit p50 at most 50 ms per person."""
+    out = []
+    if "mfpm" in ms and "mfpm_init_torso" in ms:
+        lifted, torso = ms["mfpm"]["pa_mpjpe_mm"]["mean"], ms["mfpm_init_torso"]["pa_mpjpe_mm"]["mean"]
+        if lifted is not None and torso is not None:
+            out.append({"setting": setting, "target": "mfpm PA-MPJPE >= 15 % below mfpm_init_torso",
+                        "pass": lifted <= 0.85 * torso,
+                        "figures": {"mfpm": lifted, "mfpm_init_torso": torso,
+                                    "reduction": 1 - lifted / torso if torso else None}})
+    if "mfpm" in ms and ms["mfpm"]["latency_ms"]["cold_p50"] is not None:
+        p50 = ms["mfpm"]["latency_ms"]["cold_p50"]
+        out.append({"setting": setting, "target": "cold p50 <= 50 ms per person (mfpm)",
+                    "pass": p50 <= 50, "figures": {"cold_p50": p50}})
+    return out
+
+
 def check_targets(settings: dict, actions: Sequence[str]) -> list[dict]:
     """The issue's targets, evaluated on this run (every miss is listed with its figures)."""
     out = []
     for s, block in settings.items():
         ms = block["methods"]
+        out += lifter_targets(s, ms)
         if not all(k in ms for k in ("smplify", "mfpm")):
             continue
         mf, sp = ms["mfpm"], ms["smplify"]

@@ -238,6 +238,14 @@ class FitConfig:
                       "smplify_flip_test": True, **overrides})
 
     @classmethod
+    def lifter_only(cls, **overrides) -> "FitConfig":
+        """No optimisation: the lifter's most likely pose placed by least squares, through the
+        same path as a cold fit's start (the benchmark's ``lifter_only``)."""
+        return cls(**{"init": "lifter", "lifter_pose_prior_weights": (),
+                      "lifter_shape_prior_weights": (), "lifter_body_iterations": (),
+                      "use_head_term": False, "use_orientation_term": False, **overrides})
+
+    @classmethod
     def mfpm_no_head(cls, **overrides) -> "FitConfig":
         return cls(**{"use_head_term": False, **overrides})
 

@@ -47,7 +47,7 @@ class ParameterSpec:
 @functools.cache
 def parameter_specs() -> tuple[ParameterSpec, ...]:
     """Every parameter of the node, in declaration (and config/mfpm.yaml) order."""
-    from mfpm_ros.ros.pipeline import DEVICE_CHOICES, LAYOUT_CHOICES, PipelineSettings
+    from mfpm_ros.ros.pipeline import DEVICE_CHOICES, INIT_CHOICES, LAYOUT_CHOICES, PipelineSettings
 
     defaults = PipelineSettings()
     return (
@@ -81,6 +81,11 @@ def parameter_specs() -> tuple[ParameterSpec, ...]:
                       "MFPM head term (nose, eyes, ears)"),
         ParameterSpec("use_orientation_term", defaults.use_orientation_term,
                       "MFPM orientation term and front/back flip test"),
+        ParameterSpec("init", defaults.init,
+                      "where a cold fit (a new person, a lost track) starts: lifter = the learned "
+                      "initial pose from the keypoints (mfpm_ros/data/open_lifter.npz), torso = "
+                      "a neutral pose placed by the shoulders and hips",
+                      constraints="one of " + ", ".join(INIT_CHOICES)),
         ParameterSpec("publish_mesh", defaults.publish_mesh,
                       "publish the fitted mesh in the `mesh` marker namespace"),
         ParameterSpec("mesh_rate_hz", defaults.mesh_rate_hz,
@@ -120,7 +125,7 @@ def check_value(name: str, value: Any) -> str:
     """Why `value` is not acceptable for parameter `name` ('' when it is). Covers what the
     descriptors' ranges cannot say; PipelineSettings.validate() covers the rest."""
     from mfpm_ros.model.body_model import OPEN_MODEL
-    from mfpm_ros.ros.pipeline import DEVICE_CHOICES, LAYOUT_CHOICES
+    from mfpm_ros.ros.pipeline import DEVICE_CHOICES, INIT_CHOICES, LAYOUT_CHOICES
 
     if name == "input_type":
         if value not in INPUT_TYPES:
@@ -133,6 +138,8 @@ def check_value(name: str, value: Any) -> str:
         return f"keypoint_layout '{value}' is not one of {', '.join(LAYOUT_CHOICES)}"
     elif name == "input_qos" and value not in QOS_CHOICES:
         return f"input_qos '{value}' is not one of {', '.join(QOS_CHOICES)}"
+    elif name == "init" and value not in INIT_CHOICES:
+        return f"init '{value}' is not one of {', '.join(INIT_CHOICES)}"
     elif name == "drop_policy" and value not in DROP_POLICIES:
         return f"drop_policy '{value}' is not one of {', '.join(DROP_POLICIES)}"
     elif name == "device":

@@ -24,6 +24,7 @@ from mfpm_ros.fitting import FitConfig, Fitter, Tracker
 from mfpm_ros.geometry import Camera, CameraInfoError
 
 LAYOUT_CHOICES = ("auto", "body25", "coco17", "coco18")
+INIT_CHOICES = ("lifter", "torso")         # fitting.init.INIT_CHOICES
 DEVICE_CHOICES = ("cpu", "cuda")
 
 
@@ -41,6 +42,7 @@ class PipelineSettings:
     camera_frame: str = "camera"           # frame id for inputs without a header
     use_head_term: bool = True
     use_orientation_term: bool = True
+    init: str = "lifter"                   # cold fits start from the lifter, or the torso alone
     publish_mesh: bool = True
     mesh_rate_hz: float = 10.0
     marker_lifetime_s: float = 0.5
@@ -55,6 +57,8 @@ class PipelineSettings:
             raise ValueError(f"keypoint_layout '{self.keypoint_layout}' is not one of {', '.join(LAYOUT_CHOICES)}")
         if self.device not in DEVICE_CHOICES:
             raise ValueError(f"device '{self.device}' is not one of {', '.join(DEVICE_CHOICES)}")
+        if self.init not in INIT_CHOICES:
+            raise ValueError(f"init '{self.init}' is not one of {', '.join(INIT_CHOICES)}")
         positive = {"focal_length_px": self.focal_length_px, "image_width": self.image_width,
                     "image_height": self.image_height, "max_people": self.max_people}
         for name, value in positive.items():
@@ -67,11 +71,12 @@ class PipelineSettings:
 
     def fit_config(self) -> FitConfig:
         return FitConfig(use_head_term=self.use_head_term,
-                         use_orientation_term=self.use_orientation_term)
+                         use_orientation_term=self.use_orientation_term, init=self.init)
 
 
 # Settings whose change needs a new model / fitter rather than a new config.
-_MODEL_SETTINGS = ("model_path", "gmm_path", "device")
+# (init: the lifter's weights are loaded, and a bad file reported, when it is switched on)
+_MODEL_SETTINGS = ("model_path", "gmm_path", "device", "init")
 
 
 @dataclass

@@ -134,6 +134,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-head", action="store_true", help="skip the head stage (E_H)")
     p.add_argument("--no-orientation", action="store_true",
                    help="skip the orientation (flip) stage (E_o)")
+    p.add_argument("--init", choices=("lifter", "torso"), default="lifter",
+                   help="where the fit starts: the learned initial pose (default) or a neutral "
+                        "pose placed by the torso")
     return p
 
 
@@ -190,7 +193,8 @@ def run(argv=None) -> int:
     try:
         model = load_body_model(args.model)
         fitter = Fitter(model, FitConfig(use_head_term=not args.no_head,
-                                         use_orientation_term=not args.no_orientation),
+                                         use_orientation_term=not args.no_orientation,
+                                         init=args.init),
                         gmm_path=args.gmm)
     except ModelFileError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
