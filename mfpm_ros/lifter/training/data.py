@@ -7,7 +7,8 @@ run without the corpus, the benchmark's keyframed actions (``synthetic_bank``). 
 
 * a pose from the bank, mirrored left/right with probability 1/2 (motion capture is not
   symmetric; a mirrored person is as plausible as the original);
-* a shape ``betas`` from the body model's shape prior (:func:`sample_betas`);
+* a shape ``betas`` from the body model's shape prior, its whole population (children
+  included) where the model file has one (:func:`sample_betas`);
 * a camera all round the person: azimuth uniform over 360 degrees, elevation -10..40 degrees,
   distance 2-10 m, focal length 500-2000 px (log-uniform), one of four common image sizes,
   the principal point within 3 % of the image centre, the person's centre anywhere in the
@@ -131,10 +132,15 @@ def mocap_bank(split: str, corpus=None) -> PoseBank:
 
 
 def sample_betas(model: BodyModel, rng: np.random.Generator, n: int,
-                 sd: float = 1.0, clip: float = 2.5) -> np.ndarray:
-    """(n, NB) shapes from the model's shape prior: unit-variance PCA components (the open
-    model's and SMPL's convention), N(0, sd) clipped at +-clip as the benchmark draws them."""
-    return np.clip(rng.normal(0.0, sd, (n, model.num_betas)), -clip, clip)
+                 clip_sd: float = 2.5) -> np.ndarray:
+    """(n, NB) shapes from the body model's own shape prior: its population (children to the
+    elderly, each age band's Gaussian by its share of the population) when the model file has
+    one, else unit-variance PCA components (SMPL's and the first open model's convention),
+    N(0, 1); both clipped at +-``clip_sd`` standard deviations, as the benchmark draws them."""
+    population = getattr(model, "shape_population", None)
+    if population is not None:
+        return population.sample(rng, n, ages=None, clip_sd=clip_sd)
+    return np.clip(rng.normal(0.0, 1.0, (n, model.num_betas)), -clip_sd, clip_sd)
 
 
 @dataclass(frozen=True)
