@@ -308,6 +308,7 @@ def test_set_parameters_refuses_bad_values_with_a_reason(nodes):
     node = nodes["float"]
     refused = {
         "drop_policy": ("sometimes", "drop_policy"),
+        "init": ("sideways", "init"),
         "keypoint_layout": ("body99", "keypoint_layout"),
         "focal_length_px": (-5.0, "out of range"),
         "mesh_rate_hz": (-1.0, "out of range"),
@@ -353,6 +354,7 @@ def test_bad_parameter_values_at_start_are_refused_with_a_reason(ros_domain, tmp
     corrupt.write_bytes(b"PK\x03\x04 this is not a zip archive")
     cases = {
         "drop_policy": ({"drop_policy": "sometimes"}, 2, "drop_policy 'sometimes' is not one of"),
+        "init": ({"init": "sideways"}, 2, "init 'sideways' is not one of"),
         "range": ({"focal_length_px": -5.0}, 2, "out of range"),
         "missing model": ({"model_path": "/nonexistent/model.npz"}, 2, "not an existing file"),
         "third-party type": ({"input_type": "yolo"}, 2, "yolo_msgs"),
