@@ -225,11 +225,17 @@ class TermsAt:
         """E_beta, the shape prior."""
         if weight <= 0:
             return Energy()
-        residuals = Pr.shape_residuals(self.p[..., BETAS], weight)
+        betas, prior = self.p[..., BETAS], self.f.shape_prior
+        if prior is None:
+            residuals = Pr.shape_residuals(betas, weight)
+            if self.free is None:
+                return Energy.term("shape_prior", residuals)
+            return Energy.term("shape_prior", residuals,
+                               self._diagonal(torch.full_like(residuals, weight), BETAS))
+        out = Pr.shape_residuals(betas, weight, prior, derivative=self.free is not None)
         if self.free is None:
-            return Energy.term("shape_prior", residuals)
-        return Energy.term("shape_prior", residuals,
-                           self._diagonal(torch.full_like(residuals, weight), BETAS))
+            return Energy.term("shape_prior", out)
+        return Energy.term("shape_prior", out[0], out[1] @ self.columns[BETAS])
 
     def E_sp(self, weight: float) -> Energy:  # noqa: N802
         """E_sp, interpenetration of the body's spheres."""
