@@ -21,6 +21,7 @@ LAYERS: dict[str, int] = {
     "mfpm_ros.model": 1,
     "msg_adapters": 2,
     "mfpm_ros.fitting": 2,
+    "mfpm_ros.mocap": 2,             # BVH, retargeting, the prior builder: model only
     "mfpm_ros.ros": 3,
     "mfpm_ros.bags": 4,
     "mfpm_ros.bench": 4,

@@ -7,15 +7,11 @@ import numpy as np
 import pytest
 
 from mfpm_ros.mocap.bvh import BVHError, parse_bvh, read_bvh
-from mfpm_ros.mocap.corpus import default_bvh_dir
 from mfpm_ros.mocap.skeletons import RELEASES, release_for
+from shared_data import shared_path
 
-CORPUS = default_bvh_dir()
-pytestmark = [
-    pytest.mark.shared_data,
-    pytest.mark.skipif(not (CORPUS / "02_01.bvh.xz").exists(),
-                       reason=f"CMU BVH corpus not found at {CORPUS} (set CMU_BVH_DIR)"),
-]
+CORPUS = shared_path("cmu")
+pytestmark = pytest.mark.shared_data("cmu/02_01.bvh.xz", "cmu/14_04.bvh.xz")
 
 
 def _bone(clip, a: str, b: str, frame: int, scale: float) -> float:

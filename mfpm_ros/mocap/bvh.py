@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..files import input_file_problem
+
 __all__ = ["BVHError", "BVHSkeleton", "BVHClip", "read_bvh", "parse_bvh", "euler_matrices"]
 
 _CHANNELS = {"xposition", "yposition", "zposition", "xrotation", "yrotation", "zrotation"}
@@ -141,14 +143,13 @@ def euler_matrices(degrees: np.ndarray, axes) -> np.ndarray:
 
 
 def _read_text(path: Path) -> str:
+    problem = input_file_problem(path, "BVH file")
+    if problem:
+        raise BVHError(f"{path}: {problem}")
     opener = {".xz": lzma.open, ".gz": gzip.open, ".bz2": bz2.open}.get(path.suffix, open)
     try:
         with opener(path, "rb") as f:
             raw = f.read()
-    except FileNotFoundError:
-        raise BVHError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise BVHError(f"{path}: is a directory, not a BVH file") from None
     except (OSError, EOFError, lzma.LZMAError) as e:
         raise BVHError(f"{path}: cannot decompress ({e}); truncated or not a "
                        f"{path.suffix} file?") from None

@@ -33,8 +33,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..body_model import OPEN_MODEL, load_body_model
-from ..forward import KeypointForward
+from ..model.body_model import OPEN_MODEL, load_body_model
+from ..model.forward import KeypointForward
 from .bvh import BVHError, read_bvh
 from .corpus import ClipInfo, find_clips
 from .retarget import (RetargetConfig, clip_targets, initial_pose, residual_stats, retarget,
@@ -60,7 +60,7 @@ def body25_ground_truth(targets_xyz: np.ndarray, targets, landmarks: np.ndarray,
                         landmark_names) -> np.ndarray:
     """(T,25,3) BODY_25 points: limb joints from the mocap targets, neck / mid-hip their
     mid-points, face and feet from the model's landmarks (T,L,3) (module docstring)."""
-    from ..keypoints import LAYOUTS, KEYPOINT_SOURCES
+    from ..model.keypoints import KEYPOINT_SOURCES, LAYOUTS
     names = LAYOUTS["body25"]
     limb = {t.smpl: m for m, t in enumerate(targets) if t.kind == "joint" and t.smpl in LIMB_JOINTS}
     lm = {n: i for i, n in enumerate(landmark_names)}

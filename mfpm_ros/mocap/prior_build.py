@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..body_model import SMPL_JOINT_NAMES
+from ..model.skeleton import SMPL_JOINT_NAMES, mirrored_joint
 
 __all__ = ["PRIOR_VERSION", "mirror_body_pose", "training_poses", "fit_prior", "save_prior",
            "build_prior", "max_mixture_energy"]
@@ -34,8 +34,7 @@ PRIOR_VERSION = 1
 SOURCE = ("CMU Graphics Lab Motion Capture Database (mocap.cs.cmu.edu), cgspeed BVH "
           "conversions by Bruce Hahne, retargeted to the open body model")
 BODY_DIMS = 63                  # joints 1..21; 22/23 are the hands
-_MIRROR = [SMPL_JOINT_NAMES.index(n.replace("left_", "right_") if n.startswith("left_") else
-                                  n.replace("right_", "left_")) for n in SMPL_JOINT_NAMES]
+_MIRROR = [SMPL_JOINT_NAMES.index(mirrored_joint(n)) for n in SMPL_JOINT_NAMES]
 
 
 def mirror_body_pose(body_pose: np.ndarray) -> np.ndarray:

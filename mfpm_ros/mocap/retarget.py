@@ -43,15 +43,16 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..body_model import SMPL_JOINT_NAMES, BodyModel
-from ..forward import KeypointForward, axis_angle_to_matrix
+from ..model.body_model import BodyModel
+from ..model.forward import KeypointForward
+from ..model.skeleton import JOINT_INDEX as _J
+from ..model.skeleton import SMPL_JOINT_NAMES, SMPL_PARENTS
 from .bvh import BVHClip
 from .skeletons import LIMB_JOINTS, OFFSET_SD_M, Release, Target
 
 __all__ = ["RetargetConfig", "RetargetResult", "clip_targets", "initial_pose", "retarget", "residual_stats",
            "subsample_indices"]
 
-_J = {n: i for i, n in enumerate(SMPL_JOINT_NAMES)}
 HAND_JOINTS = (_J["left_hand"], _J["right_hand"])
 FREE_JOINTS = tuple(j for j in range(1, 24) if j not in HAND_JOINTS)     # 21 body joints
 
@@ -152,7 +153,6 @@ def initial_pose(clip: BVHClip, release: Release, rest_joints: np.ndarray, frame
     ``A = I`` where no direction is given). SMPL joints with no BVH joint keep their parent's
     world rotation. The local rotations ``W_parent^T W_j`` are SMPL's pose.
     """
-    from ..body_model import SMPL_PARENTS
     sk = clip.skeleton
     _, G = clip.forward_kinematics(frames)
     rest = np.zeros((len(sk.names), 3))
