@@ -11,7 +11,10 @@ mfpm:
     keypoint_layout: auto
     # Body model file (SMPL .npz/.pkl); empty = the shipped open model.
     model_path: ""
-    # SMPLify pose prior gmm_08.pkl; empty = the built-in prior.
+    # Pose prior: open = the shipped mixture learned from CMU motion capture; ranges =
+    # anatomical range limits and a pull to a neutral pose (no data).
+    pose_prior: open
+    # SMPLify pose prior gmm_08.pkl; empty = the prior pose_prior names.
     gmm_path: ""
     # Pinhole camera used until a sensor_msgs/CameraInfo arrives on `camera_info`
     # (principal point at the image centre).

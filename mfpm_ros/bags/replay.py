@@ -90,6 +90,11 @@ def parser() -> argparse.ArgumentParser:
                    help="sensor_msgs/CameraInfo topic (default /camera_info, used if the bag has "
                         "it; a topic given here must exist)")
     p.add_argument("--model", default="", help="body model file (default: the open model)")
+    p.add_argument("--pose-prior", choices=("open", "ranges"), default="open",
+                   help="open = the shipped prior learned from CMU motion capture (default), "
+                        "ranges = anatomical range limits and a pull to a neutral pose")
+    p.add_argument("--gmm", default="",
+                   help="SMPLify's gmm_08.pkl as the pose prior (replaces --pose-prior)")
     p.add_argument("--no-mesh", action="store_true", help="no mesh markers (joints and smpl only)")
     p.add_argument("--copy-input", action="store_true",
                    help="also copy every message of the input bag into the output")
@@ -99,7 +104,8 @@ def parser() -> argparse.ArgumentParser:
 def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
            input_type: str | None = None, camera_info_topic: str | None = "/camera_info",
            camera_info_required: bool = False, model: str = "", mesh: bool = True,
-           copy_input: bool = False, progress: bool = False) -> ReplaySummary:
+           copy_input: bool = False, progress: bool = False, pose_prior: str = "open",
+           gmm: str = "") -> ReplaySummary:
     """Replays `bag_path` into `output`. Raises BagError for the input bag, ValueError for a
     bad option, ModelFileError for a bad model; nothing is left at `output` then."""
     from msg_adapters.inputs import INPUT_TYPES, AdapterError, message_type_name
@@ -129,8 +135,10 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
     # Imported only now: torch and the model load take seconds, a bad bag is refused at once.
     from mfpm_ros.ros.pipeline import Pipeline, PipelineSettings
 
-    pipeline = Pipeline(PipelineSettings(input_type=input_type, model_path=model,
-                                         publish_mesh=mesh))
+    settings = PipelineSettings(input_type=input_type, model_path=model, publish_mesh=mesh,
+                                pose_prior=pose_prior, gmm_path=gmm)
+    settings.validate()
+    pipeline = Pipeline(settings)
     summary = ReplaySummary(output=str(output))
     topics = sorted(bag.topics) if copy_input else [input_topic] + (
         [camera_info_topic] if camera_info_topic else [])
@@ -210,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
                          input_type=args.input_type,
                          camera_info_topic=args.camera_info_topic or "/camera_info",
                          camera_info_required=args.camera_info_topic is not None, model=args.model,
-                         mesh=not args.no_mesh, copy_input=args.copy_input, progress=True)
+                         mesh=not args.no_mesh, copy_input=args.copy_input, progress=True,
+                         pose_prior=args.pose_prior, gmm=args.gmm)
     except (BagError, ValueError) as error:     # ModelFileError is a ValueError
         print(f"mfpm_replay: error: {error}", file=sys.stderr)
         return 1

@@ -1,12 +1,15 @@
 """mfpm_bench: the paper's comparisons (Tables 1-3) repeated on synthetic sequences.
 
-    mfpm_bench [--quick] [--setting same-model|mismatch|both] [--json PATH] [--plots DIR]
-               [--seed N] [--actions A,B,...] [--frames N] [--threads N]
+    mfpm_bench [--quick] [--setting same-model|mismatch|real-motion|both|all] [--json PATH]
+               [--plots DIR] [--seed N] [--actions A,B,...] [--frames N] [--threads N]
+               [--pose-prior open|ranges|both] [--gmm PATH] [--corpus PATH]
 
 For each setting (``same-model``: ground truth from the fitted model; ``mismatch``: bodies,
-keypoints and focal length the fitter cannot represent exactly, the headline) and each of the
-paper's 11 actions, ``mfpm_ros.bench.synth`` makes short clips at 30 Hz seen from stratified camera
-azimuths (front, side, back, other side, then again with jitter). Every ``STRIDE``-th frame is an
+keypoints and focal length the fitter cannot represent exactly; ``real-motion``: CMU motion
+capture of held-out subjects, see ``mfpm_ros.bench.real_motion``) and each of the paper's 11
+actions (real-motion: each activity group), ``mfpm_ros.bench.synth`` makes short clips at 30 Hz
+seen from stratified camera azimuths (front, side, back, other side, then again with jitter).
+``both`` = the two synthetic settings, ``all`` = all three. Every ``STRIDE``-th frame is an
 evaluation frame; all methods are scored on exactly these frames and keypoints:
 
 * ``smplify``: data term + priors, SMPLify's shoulder-distance flip test (``FitConfig.smplify``)
@@ -14,6 +17,13 @@ evaluation frame; all methods are scored on exactly these frames and keypoints:
 * ``mfpm``: the full method, cold (``FitConfig()``)
 * ``mfpm_tracking``: the full method through ``Tracker``, fed every 30 Hz frame of the clip
   (warm starts from the previous frame), scored on the evaluation frames.
+
+Pose prior (``--pose-prior``): ``open`` (the shipped mixture learned from CMU motion capture,
+the fitter's default), ``ranges`` (the built-in range + neutral prior) or ``both``. By default
+the synthetic settings run ``open`` and ``real-motion`` runs both; a setting that runs several
+priors reports ``methods.<method>.<prior>`` in the JSON and rows ``<method> (<prior>)`` in the
+tables. ``--gmm PATH`` replaces the open prior's file (SMPLify's ``gmm_08.pkl`` or a candidate
+prior being compared).
 
 Metrics per action and method (``mfpm_ros.bench.metrics``): PA-MPJPE over the 14 joints (mean mm, and
 the paper's figure: the sum over the 14 joints), the maximum per-frame sum (Table 1), MPJPE after
@@ -47,13 +57,27 @@ from mfpm_ros.bench.plots import write_plots
 from mfpm_ros.bench.report import _git_commit, _machine, markdown_tables, peak_rss_mb, source_digest
 from mfpm_ros.bench.run import MethodRuns, _camera, run_methods
 from mfpm_ros.bench.score import _mean, check_targets, score
+from mfpm_ros.bench.real_motion import LIMB12, SETTING as REAL, make_real_clips
 from mfpm_ros.bench.synth import ACTIONS, SETTINGS, canonical_name, make_sequence
+
+REAL_NOTE = ("Held-out CMU test subjects (real motion capture). PA-MPJPE over the 12 limb joints, "
+             "scored against the mocap's own joint centres; the face and foot points (detections "
+             "and the nose of the 14-joint sum) come from the retargeted body model's posed "
+             "landmarks, since motion capture does not record them. Columns are activity groups.")
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="mfpm_bench", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help=f"{QUICK.frames} frames per action instead of {FULL.frames}")
-    p.add_argument("--setting", choices=("same-model", "mismatch", "both"), default="both")
+    p.add_argument("--setting", choices=("same-model", "mismatch", "real-motion", "both", "all"),
+                   default="both",
+                   help="both = the two synthetic settings, all = with real-motion")
+    p.add_argument("--pose-prior", choices=("open", "ranges", "both"), default=None,
+                   help="pose prior of the fits (default: open; real-motion runs both)")
+    p.add_argument("--gmm", metavar="PATH", default=None,
+                   help="a mixture file in gmm_08.pkl's layout instead of the shipped open prior")
+    p.add_argument("--corpus", metavar="PATH", default=None,
+                   help="retargeted CMU corpus for real-motion (default out/mocap/cmu_retargeted.npz)")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON here")
     p.add_argument("--plots", metavar="DIR", help="write PNG plots into this folder")
     p.add_argument("--seed", type=int, default=0)
@@ -80,17 +104,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f"mfpm_bench: {e}", file=sys.stderr)
         return 2
-    settings = list(SETTINGS) if args.setting == "both" else [args.setting]
+    settings = {"both": list(SETTINGS), "all": list(SETTINGS) + [REAL]}.get(args.setting,
+                                                                            [args.setting])
     plan = plan_for(args.frames, args.quick)
+
+    def priors_for(setting: str) -> list[str]:
+        if args.pose_prior == "both" or (args.pose_prior is None and setting == REAL):
+            return ["open", "ranges"]
+        return [args.pose_prior or "open"]
 
     import torch
     from mfpm_ros.model.body_model import load_body_model
+    from mfpm_ros.model.safe_pickle import ModelFileError
     from mfpm_ros.fitting import FitConfig, Fitter, Tracker
     try:
         from mfpm_ros.fitting import TrackerConfig
     except ImportError:      # the tracker's config may live elsewhere
         from mfpm_ros.fitting.config import TrackerConfig
     from tqdm import tqdm
+
+    real = None
+    if REAL in settings:
+        from mfpm_ros.bench.real_motion import load_real_motion
+        try:
+            real = load_real_motion(args.corpus)
+        except FileNotFoundError as e:
+            print(f"mfpm_bench: {e}", file=sys.stderr)
+            return 2
 
     t_start = time.perf_counter()
     cpu_start = time.process_time()
@@ -99,15 +139,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     configs = {"smplify": FitConfig.smplify(**over), "mfpm_no_head": FitConfig.mfpm_no_head(**over),
                "mfpm": FitConfig(**over), "mfpm_tracking": FitConfig(**over)}
     digest = source_digest()            # the code this run uses, before anything can change
-    fitters = {m: Fitter(fit_model, configs[m]) for m in methods}
-    tracker_factory = (lambda: Tracker(fitters["mfpm_tracking"], TrackerConfig())) \
-        if "mfpm_tracking" in methods else None
+    all_priors = sorted({p for s in settings for p in priors_for(s)}, key=["open", "ranges"].index)
+    try:
+        fitters = {(m, p): Fitter(fit_model, configs[m], pose_prior=p,
+                                  gmm_path=args.gmm if p == "open" else None)
+                   for m in methods for p in all_priors}
+    except ModelFileError as e:
+        print(f"mfpm_bench: {e}", file=sys.stderr)
+        return 2
     # Warm up (first-call allocations, lazy imports) outside the timings.
     warm_seq = make_sequence("Walking", seconds=2 / RATE_HZ, rate_hz=RATE_HZ, seed=args.seed + 99991)
-    for m in methods:
-        fitters[m].fit(warm_seq.frames[0].keypoints, warm_seq.layout, _camera(warm_seq.fit_camera))
+    for f in fitters.values():
+        f.fit(warm_seq.frames[0].keypoints, warm_seq.layout, _camera(warm_seq.fit_camera))
 
-    total = len(settings) * len(actions) * plan.frames * len(methods)
+    columns_of = {s: (real.groups if s == REAL else actions) for s in settings}
+    total = sum(len(columns_of[s]) * plan.frames * len(methods) * len(priors_for(s))
+                for s in settings)
     bar = tqdm(total=total, file=sys.stderr, disable=not sys.stderr.isatty(), unit="fit",
                desc="mfpm_bench")
     result: dict = {"settings": {}, "actions": actions}
@@ -115,34 +162,52 @@ def main(argv: Sequence[str] | None = None) -> int:
     all_clips: dict = {}
     spent = {"generate": 0.0, "fit": 0.0}
     for s in settings:
-        runs = {m: MethodRuns() for m in methods}
+        priors = priors_for(s)
+        label = (lambda m, p: m) if len(priors) == 1 else (lambda m, p: f"{m} ({p})")
+        runs = {label(m, p): MethodRuns() for m in methods for p in priors}
         clips_by_action = {}
         head_vis = {}
-        for a in actions:
+        for a in columns_of[s]:
             bar.set_postfix_str(f"{s} {a}")
             t0 = time.perf_counter()
-            clips = make_clips(a, s, plan, args.seed)
+            clips = (make_real_clips(real, a, plan, args.seed) if s == REAL
+                     else make_clips(a, s, plan, args.seed))
             t1 = time.perf_counter()
             clips_by_action[a] = clips
-            r = run_methods(clips, fitters, tracker_factory, methods, progress=bar)
+            for p in priors:
+                fit_p = {m: fitters[(m, p)] for m in methods}
+                tracker_factory = (lambda f=fit_p: Tracker(f["mfpm_tracking"], TrackerConfig())) \
+                    if "mfpm_tracking" in methods else None
+                r = run_methods(clips, fit_p, tracker_factory, methods, progress=bar)
+                for m in methods:
+                    k = label(m, p)
+                    runs[k].records += r[m].records
+                    runs[k].cold_ms += r[m].cold_ms
+                    runs[k].warm_ms += r[m].warm_ms
+                    runs[k].tracking_ms += r[m].tracking_ms
+                    runs[k].fallbacks += r[m].fallbacks
+                ref = r[methods[0]].records
+                head_vis[a] = _mean(float(x.head_visible) for x in ref) if ref else None
             spent["generate"] += t1 - t0
             spent["fit"] += time.perf_counter() - t1
             if args.verbose:
                 print(f"mfpm_bench: {s} {a}: {time.perf_counter() - t0:.1f} s "
                       f"(total {time.perf_counter() - t_start:.0f} s)", file=sys.stderr, flush=True)
-            for m in methods:
-                runs[m].records += r[m].records
-                runs[m].cold_ms += r[m].cold_ms
-                runs[m].warm_ms += r[m].warm_ms
-                runs[m].tracking_ms += r[m].tracking_ms
-                runs[m].fallbacks += r[m].fallbacks
-            ref = r[methods[0]].records
-            head_vis[a] = _mean(float(x.head_visible) for x in ref) if ref else None
+        pa_joints = LIMB12 if s == REAL else M.EVAL14
+        scores = {}
+        for m in methods:
+            per = {p: score(runs[label(m, p)], columns_of[s], pa_joints) for p in priors}
+            scores[m] = per[priors[0]] if len(priors) == 1 else per
         result["settings"][s] = {
-            "methods": {m: score(runs[m], actions) for m in methods},
+            "methods": scores, "columns": list(columns_of[s]),
+            "pose_priors": priors,
+            "pa_joints": "12 limb joints" if s == REAL else "14 joints",
             "head_visible_fraction": head_vis,
             "clips_per_action": plan.clips, "eval_frames_per_clip": plan.eval_per_clip,
             "frames_per_action": plan.frames}
+        if s == REAL:
+            result["settings"][s]["note"] = REAL_NOTE
+            result["settings"][s]["test_clips"] = [str(real.corpus["clips"][c]) for c in real.clips]
         all_runs[s] = runs
         all_clips[s] = clips_by_action
     bar.close()
@@ -161,6 +226,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "peak_rss_mb": round(peak_rss_mb(), 1),
         "git_commit": _git_commit(), "source_sha256_16": digest,
         "fit_threads": getattr(configs["mfpm"], "threads", None),
+        "gmm": args.gmm,
         "time_s": {k: round(v, 1) for k, v in spent.items()},
         "eval_joints": list(M.EVAL14_NAMES),
         "note": "latencies are wall clock on a shared machine; one process runs all methods"}

@@ -16,20 +16,23 @@ def write_plots(result: dict, runs: dict, clips: dict, plot_dir: Path, fit_model
     import matplotlib.pyplot as plt
     plot_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    actions = result["actions"]
+    from mfpm_ros.bench.score import flat_methods
     settings = list(result["settings"])
+    widest = max(len(result["settings"][s].get("columns", result["actions"])) for s in settings)
     # 1. Error per action and method.
-    fig, axes = plt.subplots(len(settings), 1, figsize=(max(8, 1.1 * len(actions) + 2), 3.6 * len(settings)),
+    fig, axes = plt.subplots(len(settings), 1, figsize=(max(8, 1.1 * widest + 2), 3.6 * len(settings)),
                              squeeze=False)
     for ax, s in zip(axes[:, 0], settings):
-        ms = result["settings"][s]["methods"]
+        ms = flat_methods(result["settings"][s]["methods"])
+        actions = result["settings"][s].get("columns", result["actions"])
         w = 0.8 / max(1, len(ms))
         for k, (m, d) in enumerate(ms.items()):
             vals = [d["pa_mpjpe_mm"].get(a) or np.nan for a in actions]
             ax.bar(np.arange(len(actions)) + (k - (len(ms) - 1) / 2) * w, vals, w, label=m)
         ax.set_xticks(np.arange(len(actions)))
         ax.set_xticklabels(actions, rotation=20, fontsize=8)
-        ax.set_ylabel("PA-MPJPE (mm, 14 joints)")
+        ax.set_ylabel(f"PA-MPJPE (mm, {result['settings'][s].get('pa_joints', '14 joints')})",
+                      fontsize=8)
         ax.set_title(f"{s}: error per action")
         ax.legend(fontsize=7, ncol=len(ms))
         ax.grid(axis="y", alpha=0.3)
@@ -41,10 +44,11 @@ def write_plots(result: dict, runs: dict, clips: dict, plot_dir: Path, fit_model
     data, labels = [], []
     for s in settings:
         for m, run in runs[s].items():
-            if run.cold_ms and m != "mfpm_tracking":
+            tracking = m.startswith("mfpm_tracking")
+            if run.cold_ms and not tracking:
                 data.append(run.cold_ms); labels.append(f"{m}\ncold ({s})")
-            if m == "mfpm_tracking" and run.warm_ms:
-                data.append(run.warm_ms); labels.append(f"tracking\nwarm ({s})")
+            if tracking and run.warm_ms:
+                data.append(run.warm_ms); labels.append(f"{m.replace('mfpm_', '')}\nwarm ({s})")
     if data:
         ax.boxplot(data, showfliers=True)
         ax.set_xticks(range(1, len(labels) + 1))
@@ -73,7 +77,8 @@ def _fit_sheet(runs: dict, clips: dict, path: Path, fit_model, n: int = 6) -> bo
     picks = []
     used_actions: set[str] = set()
     for s in runs:
-        rec = [r for r in runs[s].get("mfpm", MethodRuns()).records if r.fitted]
+        run = runs[s].get("mfpm") or runs[s].get("mfpm (open)") or MethodRuns()
+        rec = [r for r in run.records if r.fitted]
         if not rec:
             continue
         # Typical fits, not the best or worst: per view class (front, side, back) the record

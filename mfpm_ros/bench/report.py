@@ -27,11 +27,15 @@ def markdown_tables(result: dict) -> str:
                      f"frames per action and setting ({meta['rate_hz']:.0f} Hz clips, one frame in "
                      f"{meta['eval_stride']} scored), seed {meta['seed']}; errors over the 14 joints "
                      f"{', '.join(meta['eval_joints'])}.\n")
+    from mfpm_ros.bench.score import flat_methods
     for s, block in result["settings"].items():
-        ms = block["methods"]
+        ms = flat_methods(block["methods"])
+        actions = block.get("columns", result["actions"])
         lines.append(f"## Setting `{s}`\n")
+        if block.get("note"):
+            lines.append(block["note"] + "\n")
         for key, title, digits in (
-                ("pa_mpjpe_mm", "PA-MPJPE, mean over the 14 joints (mm)", 1),
+                ("pa_mpjpe_mm", f"PA-MPJPE, mean over the {block.get('pa_joints', '14 joints')} (mm)", 1),
                 ("pa_mpjpe_sum14_mm", "PA-MPJPE, sum over the 14 joints (mm; the paper's figure, Table 3)", 0),
                 ("max_sum14_mm", "Maximum per-frame error, sum over 14 joints (mm; Table 1)", 0),
                 ("pa_mpjpe_head_visible_mm", "PA-MPJPE on frames with the head detected (mm; Table 2)", 1),

@@ -41,8 +41,29 @@ def _view_class(gt: np.ndarray) -> str:
     return "front" if a < 45 else ("side" if a <= 135 else "back")
 
 
-def score(run: MethodRuns, actions: Sequence[str]) -> dict:
-    """Per-action and overall metrics of one method (JSON-ready; None where there is no data)."""
+def flat_methods(methods: dict) -> dict[str, dict]:
+    """A setting's ``methods`` as {row label: scores}: ``mfpm`` for a method run with one pose
+    prior, ``mfpm (open)`` / ``mfpm (ranges)`` where the setting ran several (``methods.<method>
+    .<prior>`` in the JSON)."""
+    out = {}
+    for m, d in methods.items():
+        if "pa_mpjpe_mm" in d:
+            out[m] = d
+        else:
+            out.update({f"{m} ({prior})": scores for prior, scores in d.items()})
+    return out
+
+
+def default_methods(methods: dict, prior: str = "open") -> dict[str, dict]:
+    """{method: scores} of one prior (``prior`` where a setting ran several)."""
+    return {m: (d if "pa_mpjpe_mm" in d else d.get(prior, next(iter(d.values()))))
+            for m, d in methods.items()}
+
+
+def score(run: MethodRuns, actions: Sequence[str], pa_joints=M.EVAL14) -> dict:
+    """Per-action and overall metrics of one method (JSON-ready; None where there is no data).
+    ``pa_joints``: the BODY_25 joints of ``pa_mpjpe_mm`` (default the 14 evaluation joints; the
+    sum is always over those 14)."""
     per = {a: [r for r in run.records if r.action == a] for a in actions}
     out: dict = {k: {} for k in ("pa_mpjpe_mm", "pa_mpjpe_sum14_mm", "max_sum14_mm", "max_pa_mpjpe_mm",
                                  "mpjpe_pelvis_mm", "flip_rate_per_action", "head_err_deg_per_action",
@@ -56,7 +77,7 @@ def score(run: MethodRuns, actions: Sequence[str]) -> dict:
         if rec:
             pred = np.stack([r.pred for r in rec])
             gt = np.stack([r.gt for r in rec])
-            pa = np.atleast_1d(M.pa_mpjpe(pred, gt))
+            pa = np.atleast_1d(M.pa_mpjpe(pred, gt, pa_joints))
             sm = np.atleast_1d(M.pa_sum14(pred, gt))
             pel = np.atleast_1d(M.mpjpe_pelvis(pred, gt))
             face = np.atleast_1d(M.facing_error_deg(pred, gt))
@@ -89,7 +110,7 @@ def score(run: MethodRuns, actions: Sequence[str]) -> dict:
         gt = np.stack([r.gt for r in ok])
         ang = _view_angle_deg(gt)
         cls = np.where(ang < 45, "front", np.where(ang <= 135, "side", "back"))
-        pa_all = np.atleast_1d(M.pa_mpjpe(pred, gt))
+        pa_all = np.atleast_1d(M.pa_mpjpe(pred, gt, pa_joints))
         flip_all = np.atleast_1d(M.is_flip(pred, gt)).astype(float)
         head_all = np.atleast_1d(M.head_error_deg(pred, gt))
         for v in ("front", "side", "back"):
@@ -125,9 +146,14 @@ def check_targets(settings: dict, actions: Sequence[str]) -> list[dict]:
     """The issue's targets, evaluated on this run (every miss is listed with its figures)."""
     out = []
     for s, block in settings.items():
-        ms = block["methods"]
+        ms = default_methods(block["methods"])
+        columns = block.get("columns", actions)
+        if "mfpm" in block["methods"] and "open" in block["methods"]["mfpm"] \
+                and "ranges" in block["methods"]["mfpm"]:
+            out += _prior_targets(s, block["methods"], columns)
         if not all(k in ms for k in ("smplify", "mfpm")):
             continue
+        actions = columns
         mf, sp = ms["mfpm"], ms["smplify"]
         worse = [a for a in actions if mf["pa_mpjpe_mm"].get(a) is not None and sp["pa_mpjpe_mm"].get(a) is not None
                  and not mf["pa_mpjpe_mm"][a] < sp["pa_mpjpe_mm"][a]]
@@ -160,4 +186,45 @@ def check_targets(settings: dict, actions: Sequence[str]) -> list[dict]:
             w = ms["mfpm_tracking"]["latency_ms"]["warm_p50"]
             out.append({"setting": s, "target": "warm p50 <= 20 ms (mfpm_tracking)",
                         "pass": w <= 20, "figures": {"warm_p50": w}})
+    return out
+
+
+def _prior_targets(setting: str, methods: dict, columns: Sequence[str]) -> list[dict]:
+    """The open pose prior's targets (a setting that ran both priors): PA-MPJPE of mfpm at least
+    20 % below the ranges prior overall and lower in every column, flips below 1 %, the head
+    error not worse; mfpm_tracking at or below 55 mm; mfpm not worse than mfpm_no_head; cold and
+    warm latency not more than 10 % above the ranges prior's in the same run."""
+    op, rg = methods["mfpm"]["open"], methods["mfpm"]["ranges"]
+    pa_o, pa_r = op["pa_mpjpe_mm"], rg["pa_mpjpe_mm"]
+    out = [{"setting": setting, "target": "mfpm open prior PA-MPJPE >= 20 % below ranges prior",
+            "pass": pa_o["mean"] is not None and pa_o["mean"] <= 0.8 * pa_r["mean"],
+            "figures": {"open": pa_o["mean"], "ranges": pa_r["mean"],
+                        "reduction": 1 - pa_o["mean"] / pa_r["mean"] if pa_r["mean"] else None}}]
+    worse = [c for c in columns if pa_o.get(c) is not None and pa_r.get(c) is not None
+             and not pa_o[c] < pa_r[c]]
+    out.append({"setting": setting, "target": "mfpm open prior lower PA-MPJPE in every group",
+                "pass": not worse, "figures": {c: [pa_o[c], pa_r[c]] for c in worse}})
+    out.append({"setting": setting, "target": "mfpm open prior flips < 1 %",
+                "pass": op["flip_rate"] < 0.01, "figures": {"open": op["flip_rate"]}})
+    if op["head_err_deg"] is not None and rg["head_err_deg"] is not None:
+        out.append({"setting": setting, "target": "mfpm open prior head error not worse",
+                    "pass": op["head_err_deg"] <= rg["head_err_deg"],
+                    "figures": {"open": op["head_err_deg"], "ranges": rg["head_err_deg"]}})
+    if "mfpm_tracking" in methods and "open" in methods["mfpm_tracking"]:
+        tr = methods["mfpm_tracking"]["open"]["pa_mpjpe_mm"]["mean"]
+        out.append({"setting": setting, "target": "mfpm_tracking open prior PA-MPJPE <= 55 mm",
+                    "pass": tr is not None and tr <= 55.0, "figures": {"open": tr}})
+    if "mfpm_no_head" in methods and "open" in methods["mfpm_no_head"]:
+        nh = methods["mfpm_no_head"]["open"]["pa_mpjpe_mm"]["mean"]
+        out.append({"setting": setting, "target": "mfpm not worse than mfpm_no_head (open prior)",
+                    "pass": pa_o["mean"] <= nh, "figures": {"mfpm": pa_o["mean"],
+                                                             "mfpm_no_head": nh}})
+    for key, method in (("cold_p50", "mfpm"), ("warm_p50", "mfpm_tracking")):
+        if method not in methods or "open" not in methods[method]:
+            continue
+        a = methods[method]["open"]["latency_ms"][key]
+        b = methods[method]["ranges"]["latency_ms"][key]
+        if a is not None and b is not None:
+            out.append({"setting": setting, "target": f"{key} open prior <= 1.1 x ranges ({method})",
+                        "pass": a <= 1.1 * b, "figures": {"open": a, "ranges": b}})
     return out

@@ -136,19 +136,24 @@ class Fitter:
     """The MFPM optimiser for one body model (see module docstring).
 
     ``config`` may be replaced between calls (the node does so when parameters change).
-    ``gmm_path``: SMPLify's ``gmm_08.pkl`` (or any mixture in its layout) as the pose prior;
-    None uses the built-in range + neutral prior. A bad GMM file raises ``ModelFileError``.
+    ``pose_prior``: ``'open'`` (default: the shipped mixture learned from CMU motion capture)
+    or ``'ranges'`` (the built-in range + neutral prior); ``gmm_path``: SMPLify's
+    ``gmm_08.pkl`` (or any mixture in its layout), used instead of either when given. A bad
+    GMM file raises ``ModelFileError``.
     """
 
     def __init__(self, model: BodyModel, config: FitConfig | None = None,
-                 gmm_path: str | None = None, device: str = "cpu") -> None:
+                 gmm_path: str | None = None, device: str = "cpu",
+                 pose_prior: str = "open") -> None:
         self.model = model
         self.config = config if config is not None else FitConfig()
         self.device = torch.device(device)
         self.model64 = _model_as_float64(model, self.device)
         self.forward = KeypointForward(self.model64)
         self.landmark_names = self.forward.landmark_names
-        self.gmm = Pr.load_gmm(gmm_path).to(torch.float64, self.device) if gmm_path else None
+        prior_file = Pr.pose_prior_path(pose_prior, gmm_path)
+        self.pose_prior = "gmm" if gmm_path else pose_prior
+        self.gmm = Pr.load_gmm(prior_file).to(torch.float64, self.device) if prior_file else None
         self.spheres = Pr.build_spheres(self.model64).to(torch.float64, self.device)
         lo, hi = Pr.range_limits_rad()
         self.range_lo = torch.as_tensor(lo)

@@ -1,9 +1,11 @@
 """The priors E_p of the paper's eq. 6 (all from SMPLify), as residual functions over tensors.
 
 * angle prior E_a: SMPLify's exponential penalty on elbows and knees bending backwards;
-* pose prior E_theta: SMPLify's 8-Gaussian max-mixture when the user supplies ``gmm_08.pkl``
-  (:func:`load_gmm`), otherwise the built-in prior that needs no data: per-joint anatomical
-  range limits (:data:`JOINT_RANGES_DEG`) plus a weak pull to a relaxed neutral pose;
+* pose prior E_theta: a Gaussian max-mixture in SMPLify's form (:func:`load_gmm`): by default the
+  shipped open prior (``mfpm_ros/data/open_pose_prior.npz``, learned from CMU motion capture by
+  ``make pose-prior``), or SMPLify's own ``gmm_08.pkl`` when the user supplies it; or, with
+  ``pose_prior='ranges'``, the built-in prior that needs no data: per-joint anatomical range
+  limits (:data:`JOINT_RANGES_DEG`) plus a weak pull to a relaxed neutral pose;
 * interpenetration E_sp: spheres along the torso and limbs whose radii come from the model's
   surface and follow the shape (:class:`SphereSet`); overlap of non-adjacent parts is penalised;
 * shape prior E_beta: ``|beta|^2``.
@@ -22,6 +24,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from mfpm_ros import DATA_DIR
 from mfpm_ros.files import input_file_problem
 from mfpm_ros.model.body_model import SMPL_JOINT_NAMES, BodyModel, ModelFileError
 from mfpm_ros.model.safe_pickle import safe_load_pickle
@@ -172,18 +175,46 @@ class GMMPrior:
                         self.const.to(dtype=dtype, device=device))
 
 
-def load_gmm(path: str | Path) -> GMMPrior:
-    """Load a pose mixture in SMPLify's ``gmm_08.pkl`` layout (a pickled dict with ``means``
-    (K,69), ``covars`` (K,69,69), ``weights`` (K,)) through the restricted unpickler.
+OPEN_POSE_PRIOR = DATA_DIR / "open_pose_prior.npz"
+POSE_PRIORS = ("open", "ranges")     # the choices of the pose_prior parameter / --pose-prior
 
-    Raises :class:`ModelFileError` naming the file and the problem (unsafe or corrupt pickle,
+
+def pose_prior_path(pose_prior: str, gmm_path: str | Path | None = None) -> Path | None:
+    """The mixture file a fitter uses: ``gmm_path`` when given (SMPLify's ``gmm_08.pkl`` or any
+    file in its layout), else the shipped open prior for ``pose_prior='open'``, else None
+    (``'ranges'``: the built-in ranges + neutral prior). Raises ValueError for another name."""
+    if pose_prior not in POSE_PRIORS:
+        raise ValueError(f"pose_prior must be one of {', '.join(POSE_PRIORS)}, not {pose_prior!r}")
+    if gmm_path:
+        return Path(gmm_path)
+    return OPEN_POSE_PRIOR if pose_prior == "open" else None
+
+
+def _read_gmm_npz(path: Path) -> dict:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except ValueError as e:           # object arrays: a pickle inside, refused
+        raise ModelFileError(f"{path}: not a plain array file ({e})") from None
+    except (OSError, EOFError) as e:
+        raise ModelFileError(f"{path}: not a readable .npz file ({e})") from None
+
+
+def load_gmm(path: str | Path) -> GMMPrior:
+    """Load a pose mixture in SMPLify's ``gmm_08.pkl`` layout: ``means`` (K,69), ``covars``
+    (K,69,69), ``weights`` (K,), from a ``.pkl`` (SMPLify's file, through the restricted
+    unpickler) or a ``.npz`` (the open prior, read without pickle).
+
+    Raises :class:`ModelFileError` naming the file and the problem (unsafe or corrupt file,
     missing key, wrong shape, non-finite values, covariance not positive definite).
     """
     path = Path(path).expanduser()
     problem = input_file_problem(path, "GMM file")
     if problem:
         raise ModelFileError(f"{path}: {problem}")
-    data = safe_load_pickle(path)
+    data = _read_gmm_npz(path) if path.suffix == ".npz" else safe_load_pickle(path)
+    if not isinstance(data, dict):
+        raise ModelFileError(f"{path}: a GMM file holds a dict of arrays, not {type(data).__name__}")
     missing = [k for k in ("means", "covars", "weights") if k not in data]
     if missing:
         raise ModelFileError(f"{path}: GMM file lacks {', '.join(missing)} (SMPLify's "

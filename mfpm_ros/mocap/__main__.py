@@ -6,6 +6,11 @@ import argparse
 import sys
 from typing import Sequence
 
+# The shipped prior's form, chosen by the real-motion benchmark (python -m
+# mfpm_ros.bench.prior_compare): see README "Open pose prior"
+DEFAULT_COMPONENTS = 8
+DEFAULT_COVARIANCE = "full"
+
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m mfpm_ros.mocap", description=__doc__)
@@ -21,7 +26,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     rt.add_argument("--jobs", type=int, default=1, help="clips retargeted at once (processes)")
     rt.add_argument("-o", "--output", default=None,
                     help="output .npz (default out/mocap/cmu_retargeted.npz)")
+    pr = sub.add_parser("prior", help="fit the open pose prior to the retargeted train clips")
+    pr.add_argument("--corpus", default=None,
+                    help="retargeted corpus (default out/mocap/cmu_retargeted.npz)")
+    pr.add_argument("-o", "--output", default=None,
+                    help="prior file (default mfpm_ros/data/open_pose_prior.npz)")
+    pr.add_argument("--components", type=int, default=DEFAULT_COMPONENTS,
+                    help=f"mixture components (default {DEFAULT_COMPONENTS})")
+    pr.add_argument("--covariance", choices=("full", "diag"), default=DEFAULT_COVARIANCE)
+    pr.add_argument("--fraction", type=float, default=1.0,
+                    help="use every round(1/fraction)-th train clip (data-amount studies)")
     args = parser.parse_args(argv)
+    if args.command == "prior":
+        from mfpm_ros.fitting.priors import OPEN_POSE_PRIOR
+        from .dataset import load_corpus
+        from .prior_build import build_prior
+        try:
+            corpus = load_corpus(args.corpus)
+        except FileNotFoundError as e:
+            print(f"mfpm_ros.mocap: {e}", file=sys.stderr)
+            return 1
+        out = args.output or OPEN_POSE_PRIOR
+        arrays = build_prior(corpus, out, n_components=args.components,
+                             covariance_type=args.covariance, clip_fraction=args.fraction)
+        print(f"{out}: {len(arrays['weights'])} components ({args.covariance}), "
+              f"{int(arrays['frames'])} train frames of {len(arrays['train_clips'])} clips "
+              f"(mirrored x2); mean log-likelihood train {float(arrays['train_loglik']):.1f}, "
+              f"held-out test {float(arrays['test_loglik']):.1f}")
+        return 0
     if args.command == "retarget":
         from .bvh import BVHError
         from .dataset import retarget_corpus

@@ -107,12 +107,27 @@ def _mirror_matrix() -> np.ndarray:
 
 
 def _symmetrise(means, covars, weights):
-    """EM on mirrored data is symmetric only up to its convergence: pair each component with
-    its mirror image's nearest component and add the mirrored copies at half weight, so the
-    file is exactly symmetric (the mirror of every component is in it)."""
+    """EM on mirrored data gives a mixture that is symmetric only up to its convergence: each
+    component has a near mirror image among the others (or is its own). Match every component k
+    to the component j whose mirror image is closest (an assignment, so the matching is one to
+    one) and, where the matching pairs components up (j's partner is k), replace both by the
+    average of one and the other's mirror image: the file is then exactly symmetric with the
+    same K. Should the matching not pair up, the mirrored copies are added at half weight
+    instead (2K components)."""
+    from scipy.optimize import linear_sum_assignment
     M = _mirror_matrix()
     m_means = means @ M.T
     m_covars = np.einsum("ij,kjl,ml->kim", M, covars, M)
+    cost = np.linalg.norm(means[:, None] - m_means[None], axis=-1)     # (k, j): k vs mirror j
+    _, partner = linear_sum_assignment(cost)
+    if np.all(partner[partner] == np.arange(len(means))):
+        sym_means = 0.5 * (means + m_means[partner])
+        sym_covars = 0.5 * (covars + m_covars[partner])
+        # the average of a covariance and its partner's mirror is symmetric positive definite;
+        # the means' spread adds the part of each that the other does not share
+        d = means - m_means[partner]
+        sym_covars = sym_covars + 0.25 * np.einsum("ki,kj->kij", d, d)
+        return sym_means, sym_covars, 0.5 * (weights + weights[partner])
     return (np.concatenate([means, m_means]), np.concatenate([covars, m_covars]),
             np.concatenate([weights, weights]) / 2)
 

@@ -68,10 +68,10 @@ class RetargetConfig:
     accel_sd_rad: float = 0.15          # [ours] 2nd difference per frame at 30 Hz (135 rad/s^2)
     accel_sd_m: float = 0.03            # [ours] 2nd difference of transl (27 m/s^2 at 30 Hz)
     betas_sd: float = 2.0               # [ours] unit-variance shape space, per frame like the data
-    # L-BFGS iterations, joint centres only then everything [measured on 14_04 and 02_05 from
-    # the mocap's own rotations: (20, 60) 7-9 mm mean residual, (60, 120) 5-6 mm, (120, 600)
-    # 3 mm at 5x the time; the limb ground truth is the mocap's, not the fit's]
-    iterations: tuple[int, int] = (20, 60)
+    # L-BFGS iterations: shape pass joint centres only, shape pass everything, pose pass
+    iterations: tuple[int, int, int] = (20, 60, 60)
+    key_frames: int = 120               # [ours] frames of the shape/offset fit, spread evenly
+    window: int = 150                   # [ours] frames per L-BFGS of the pose pass
     dtype: torch.dtype = torch.float64
 
 
@@ -251,62 +251,81 @@ def retarget(targets_xyz: np.ndarray, targets: tuple[Target, ...], model: BodyMo
 
     def model_points(b, o, p, tr, off):
         fw = forward(b, o, full_pose(p), tr)
-        J = fw.joints[:, carrier]                                # (T,M,3)
-        R = fw.rotations[:, carrier]                             # (T,M,3,3)
+        J = fw.joints[:, carrier]                                # (t,M,3)
+        R = fw.rotations[:, carrier]                             # (t,M,3,3)
         return J + torch.einsum("tmij,mj->tmi", R, off), full_pose(p)
 
-    def energy(b, o, p, tr, off, stage: str) -> Tensor:
+    def energy(b, o, p, tr, off, x, stage: str, temporal: bool) -> Tensor:
+        """The module docstring's energy over the frames of x (t,M,3)."""
+        t = x.shape[0]
         pts, full = model_points(b, o, p, tr, off)
-        r = (pts - X) / config.data_sd_m
+        r = (pts - x) / config.data_sd_m
         if stage == "joints":
             r = r[:, is_joint]
         e = r.square().sum()
         # per frame, like the data: an offset of one sd costs what 1 data sd does every frame
-        e = e + T * (off / off_sd[:, None]).square().sum()
+        e = e + t * (off / off_sd[:, None]).square().sum()
+        e = e + t * (b / config.betas_sd).square().sum()
         e = e + (p / axis_sd).square().sum()
-        if T > 2:
+        if temporal and t > 2:
             acc = lambda a: a[2:] - 2 * a[1:-1] + a[:-2]  # noqa: E731
             e = e + (acc(p) / config.accel_sd_rad).square().sum()
             e = e + (acc(o) / config.accel_sd_rad).square().sum()
             e = e + (acc(tr) / config.accel_sd_m).square().sum()
-        e = e + T * (b / config.betas_sd).square().sum()
         # knees flex with +x, a left elbow with -y and a right elbow with +y (SMPL's frames)
         back = torch.cat([-full[:, [3 * 3, 3 * 4]],                    # knees x
                           full[:, [3 * 17 + 1]], -full[:, [3 * 18 + 1]]], 1)  # elbows y
         e = e + (torch.relu(back - 0.087) / config.backward_sd_rad).square().sum()
         return e
 
-    used = {}
+    used: dict[str, int] = {}
 
-    def run(params: list[Tensor], iterations: int, stage: str):
+    def run(values: dict, free: tuple[str, ...], x, iterations: int, stage: str,
+            temporal: bool) -> None:
+        """L-BFGS on the ``free`` entries of ``values`` (b, o, p, tr, off), in place."""
+        params = [values[k] for k in free]
         for q in params:
             q.requires_grad_(True)
         opt = torch.optim.LBFGS(params, lr=1.0, max_iter=iterations, history_size=20,
                                 line_search_fn="strong_wolfe", tolerance_grad=1e-9,
                                 tolerance_change=1e-12)
-        count = [0]
 
         def closure():
             opt.zero_grad()
-            e = energy(betas, orient, pose, transl, offsets, stage)
+            e = energy(values["b"], values["o"], values["p"], values["tr"], values["off"], x,
+                       stage, temporal)
             e.backward()
-            count[0] += 1
+            used[stage] = used.get(stage, 0) + 1
             return e
 
         opt.step(closure)
         for q in params:
             q.requires_grad_(False)
-        used[stage] = count[0]
 
-    # 1. the limb joint centres alone, offsets held at zero: the pose, not the offsets, must
-    # explain where the limbs are
-    run([betas, orient, pose, transl], config.iterations[0], "joints")
-    # 2. torso targets and markers: offsets started at their least-squares value for this pose
+    # 1. shape and offsets on key frames spread over the clip: first the limb joint centres
+    # alone with the offsets held at zero (the pose, not the offsets, must explain where the
+    # limbs are), then everything, the torso and marker offsets started at their
+    # least-squares value for that pose
+    key = torch.as_tensor(np.unique(np.linspace(0, T - 1, min(T, config.key_frames))
+                                    .round().astype(np.int64)))
+    k_vals = {"b": betas, "o": orient[key].clone(), "p": pose[key].clone(),
+              "tr": transl[key].clone(), "off": offsets}
+    run(k_vals, ("b", "o", "p", "tr"), X[key], config.iterations[0], "joints", False)
     with torch.no_grad():
-        fw = forward(betas, orient, full_pose(pose), transl)
-        local = torch.einsum("tmji,tmj->tmi", fw.rotations[:, carrier], X - fw.joints[:, carrier])
+        fw = forward(betas, k_vals["o"], full_pose(k_vals["p"]), k_vals["tr"])
+        local = torch.einsum("tmji,tmj->tmi", fw.rotations[:, carrier],
+                             X[key] - fw.joints[:, carrier])
         offsets[~is_joint] = local.mean(0)[~is_joint]
-    run([betas, orient, pose, transl, offsets], config.iterations[1], "all")
+    run(k_vals, ("b", "o", "p", "tr", "off"), X[key], config.iterations[1], "shape", False)
+    # 2. every frame with that shape and those offsets, a window at a time (each window its own
+    # line search: one step length for a whole long clip converges slowly), smooth in time
+    for w0 in range(0, T, config.window):
+        w = slice(w0, min(T, w0 + config.window))
+        w_vals = {"b": betas, "o": orient[w], "p": pose[w], "tr": transl[w], "off": offsets}
+        for name, tensor in (("o", orient), ("p", pose), ("tr", transl)):
+            w_vals[name] = tensor[w].clone()
+        run(w_vals, ("o", "p", "tr"), X[w], config.iterations[2], "pose", True)
+        orient[w], pose[w], transl[w] = w_vals["o"], w_vals["p"], w_vals["tr"]
 
     with torch.no_grad():
         pts, full = model_points(betas, orient, pose, transl, offsets)

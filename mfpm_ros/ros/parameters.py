@@ -47,7 +47,7 @@ class ParameterSpec:
 @functools.cache
 def parameter_specs() -> tuple[ParameterSpec, ...]:
     """Every parameter of the node, in declaration (and config/mfpm.yaml) order."""
-    from mfpm_ros.ros.pipeline import DEVICE_CHOICES, LAYOUT_CHOICES, PipelineSettings
+    from mfpm_ros.ros.pipeline import DEVICE_CHOICES, LAYOUT_CHOICES, POSE_PRIORS, PipelineSettings
 
     defaults = PipelineSettings()
     return (
@@ -62,8 +62,13 @@ def parameter_specs() -> tuple[ParameterSpec, ...]:
         ParameterSpec("model_path", defaults.model_path,
                       "body model file (.npz/.pkl SMPL); empty = the shipped open model",
                       constraints="empty or an existing readable file"),
+        ParameterSpec("pose_prior", defaults.pose_prior,
+                      "pose prior: open = the shipped mixture learned from CMU motion capture, "
+                      "ranges = anatomical range limits and a pull to a neutral pose (no data); "
+                      "gmm_path, when set, replaces either",
+                      constraints="one of " + ", ".join(POSE_PRIORS)),
         ParameterSpec("gmm_path", defaults.gmm_path,
-                      "SMPLify pose prior (gmm_08.pkl); empty = the built-in prior",
+                      "SMPLify pose prior (gmm_08.pkl); empty = the prior pose_prior names",
                       constraints="empty or an existing readable file"),
         ParameterSpec("focal_length_px", defaults.focal_length_px,
                       "focal length in pixels, used until a CameraInfo arrives",
@@ -120,7 +125,7 @@ def check_value(name: str, value: Any) -> str:
     """Why `value` is not acceptable for parameter `name` ('' when it is). Covers what the
     descriptors' ranges cannot say; PipelineSettings.validate() covers the rest."""
     from mfpm_ros.model.body_model import OPEN_MODEL
-    from mfpm_ros.ros.pipeline import DEVICE_CHOICES, LAYOUT_CHOICES
+    from mfpm_ros.ros.pipeline import DEVICE_CHOICES, LAYOUT_CHOICES, POSE_PRIORS
 
     if name == "input_type":
         if value not in INPUT_TYPES:
@@ -133,6 +138,8 @@ def check_value(name: str, value: Any) -> str:
         return f"keypoint_layout '{value}' is not one of {', '.join(LAYOUT_CHOICES)}"
     elif name == "input_qos" and value not in QOS_CHOICES:
         return f"input_qos '{value}' is not one of {', '.join(QOS_CHOICES)}"
+    elif name == "pose_prior" and value not in POSE_PRIORS:
+        return f"pose_prior '{value}' is not one of {', '.join(POSE_PRIORS)}"
     elif name == "drop_policy" and value not in DROP_POLICIES:
         return f"drop_policy '{value}' is not one of {', '.join(DROP_POLICIES)}"
     elif name == "device":

@@ -24,6 +24,7 @@ from mfpm_ros.model.body_model import load_body_model
 from mfpm_ros.fitting import Camera, FitConfig, Fitter, Tracker
 
 LAYOUT_CHOICES = ("auto", "body25", "coco17", "coco18")
+POSE_PRIORS = ("open", "ranges")           # fitting.priors.POSE_PRIORS
 DEVICE_CHOICES = ("cpu", "cuda")
 
 
@@ -34,6 +35,7 @@ class PipelineSettings:
     input_type: str = "float32_multiarray"
     keypoint_layout: str = "auto"          # 'auto': inferred from the keypoint count
     model_path: str = ""                   # '' = the shipped open body model
+    pose_prior: str = "open"               # 'open' (learned from CMU mocap) | 'ranges'
     gmm_path: str = ""                     # SMPLify's gmm_08.pkl, if the user has it
     focal_length_px: float = 1000.0        # used until a CameraInfo arrives
     image_width: int = 1280
@@ -55,6 +57,8 @@ class PipelineSettings:
             raise ValueError(f"keypoint_layout '{self.keypoint_layout}' is not one of {', '.join(LAYOUT_CHOICES)}")
         if self.device not in DEVICE_CHOICES:
             raise ValueError(f"device '{self.device}' is not one of {', '.join(DEVICE_CHOICES)}")
+        if self.pose_prior not in POSE_PRIORS:
+            raise ValueError(f"pose_prior '{self.pose_prior}' is not one of {', '.join(POSE_PRIORS)}")
         positive = {"focal_length_px": self.focal_length_px, "image_width": self.image_width,
                     "image_height": self.image_height, "max_people": self.max_people}
         for name, value in positive.items():
@@ -71,7 +75,7 @@ class PipelineSettings:
 
 
 # Settings whose change needs a new model / fitter rather than a new config.
-_MODEL_SETTINGS = ("model_path", "gmm_path", "device")
+_MODEL_SETTINGS = ("model_path", "pose_prior", "gmm_path", "device")
 
 
 @dataclass
@@ -138,7 +142,8 @@ class Pipeline:
         """Loads the body model and builds the fitter (ModelFileError names a bad file)."""
         s = self.settings
         self.model = load_body_model(s.model_path or None, device=s.device)
-        self.fitter = Fitter(self.model, s.fit_config(), gmm_path=s.gmm_path or None, device=s.device)
+        self.fitter = Fitter(self.model, s.fit_config(), gmm_path=s.gmm_path or None,
+                             device=s.device, pose_prior=s.pose_prior)
         self.tracker = Tracker(self.fitter)
         self.faces = np.asarray(self.model.faces)
 

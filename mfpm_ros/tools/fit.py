@@ -129,7 +129,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--cx", type=float, help="principal point x, px (default: image centre)")
     p.add_argument("--cy", type=float, help="principal point y, px (default: image centre)")
     p.add_argument("--model", default=None, help="body model file (default: the open model)")
-    p.add_argument("--gmm", default=None, help="SMPLify's gmm_08.pkl as the pose prior")
+    p.add_argument("--pose-prior", choices=("open", "ranges"), default="open",
+                   help="open = the shipped prior learned from CMU motion capture (default), "
+                        "ranges = anatomical range limits and a pull to a neutral pose")
+    p.add_argument("--gmm", default=None,
+                   help="SMPLify's gmm_08.pkl as the pose prior (replaces --pose-prior)")
     p.add_argument("--no-head", action="store_true", help="skip the head stage (E_H)")
     p.add_argument("--no-orientation", action="store_true",
                    help="skip the orientation (flip) stage (E_o)")
@@ -195,7 +199,7 @@ def run(argv=None) -> int:
         model = load_body_model(args.model)
         fitter = Fitter(model, FitConfig(use_head_term=not args.no_head,
                                          use_orientation_term=not args.no_orientation),
-                        gmm_path=args.gmm)
+                        gmm_path=args.gmm, pose_prior=args.pose_prior)
     except ModelFileError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 1

@@ -103,3 +103,23 @@ def corrupt(clean: np.ndarray, occluded: np.ndarray, camera: PinholeCamera, name
               & (out[:, 1] < camera.height))
     out[drop | ~inside | ~seen] = 0.0
     return out
+
+
+def detect(points: np.ndarray, nose: np.ndarray, head_fwd: np.ndarray, head_left: np.ndarray,
+           camera: PinholeCamera, names: Sequence[str], rng: np.random.Generator,
+           cfg: CorruptionConfig, min_visible: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """What a detector reports for one person in one frame: points (K,3) in the camera frame
+    (the layout's keypoints), nose (3,) and the head's forward / left unit vectors (camera
+    frame) for the face's self-occlusion. Returns (detections (K,3), clean (K,3)), or None when
+    fewer than ``min_visible`` points are inside the image (the detector misses the person)."""
+    uv = camera.project(points)
+    in_front = points[:, 2] > 0.05
+    clean = np.concatenate([np.nan_to_num(uv), in_front[:, None].astype(float)], 1)
+    occ = (_head_occlusion(names, head_fwd, head_left, -nose / np.linalg.norm(nose))
+           | _torso_occlusion(uv, points[:, 2], names))
+    det = corrupt(clean, occ, camera, names, rng, cfg)
+    inside = ((clean[:, 0] >= 0) & (clean[:, 0] < camera.width) & (clean[:, 1] >= 0)
+              & (clean[:, 1] < camera.height) & in_front)
+    if inside.sum() < min_visible:
+        return None
+    return det, clean

@@ -14,7 +14,7 @@ from .actions import ACTION_SPECS, DEFAULT_SECONDS, SETTINGS, canonical_name
 from .bodies import (_default_model, _dominant_joint_of_landmarks, _layout_names, _perturbed_model,
                      _regressor)
 from .config import PinholeCamera, SceneConfig, SynthConfig
-from .corruption import _head_occlusion, _torso_occlusion, corrupt
+from .corruption import detect
 from .motion import _path, _rot, action_pose, euler_to_matrix, matrix_to_axis_angle
 
 HEAD_JOINT = JOINT_INDEX["head"]
@@ -276,18 +276,11 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
             # One stream per (frame, person): a frame's corruption never depends on who else
             # is in it or on how many frames the sequence has.
             prng = _rng(seed, name, "corruption", setting, layout, i, p)
-            pts = d["kp_c"][i]
-            uv = cam.project(pts)
-            in_front = pts[:, 2] > 0.05
-            clean = np.concatenate([np.nan_to_num(uv), in_front[:, None].astype(float)], 1)
-            nose = d["j25_c"][i][0]
-            occ = (_head_occlusion(names, d["head_fwd"][i], d["head_left"][i], -nose / np.linalg.norm(nose))
-                   | _torso_occlusion(uv, pts[:, 2], names))
-            det = corrupt(clean, occ, cam, names, prng, cfg.corruption)
-            inside = ((clean[:, 0] >= 0) & (clean[:, 0] < cam.width) & (clean[:, 1] >= 0)
-                      & (clean[:, 1] < cam.height) & in_front)
-            if inside.sum() < scene.min_visible:
+            seen = detect(d["kp_c"][i], d["j25_c"][i][0], d["head_fwd"][i], d["head_left"][i],
+                          cam, names, prng, cfg.corruption, scene.min_visible)
+            if seen is None:
                 continue
+            det, clean = seen
             tids.append(people_info[p].track_id)
             kps.append(det); kpc.append(clean); j3.append(d["j25_c"][i]); sm.append(d["smpl"][i])
             hf.append(d["head_fwd"][i])
