@@ -11,7 +11,7 @@ endif
 STAMP := $(VENV)/.mfpm-installed
 PYTEST_ARGS ?=
 
-.PHONY: venv test demo bench bench-quick open-model node-bench soak clean
+.PHONY: venv test demo bench bench-quick open-model pose-prior node-bench soak clean
 
 venv: $(STAMP)
 
@@ -29,11 +29,24 @@ demo: venv
 open-model: venv
 	ANNY_CACHE_DIR=$${ANNY_CACHE_DIR:-$(CURDIR)/.cache/anny} $(PY) -m mfpm_ros.model.open_model_build -o mfpm_ros/data/open_body_neutral.npz
 
-bench: venv
-	$(PY) -m mfpm_ros.bench.cli --setting both --json docs/bench/results.json --plots docs/bench --markdown docs/bench/results.md
+# real-motion needs the retargeted CMU corpus that `make pose-prior` writes
+bench: venv out/mocap/cmu_retargeted.npz
+	$(PY) -m mfpm_ros.bench.cli --setting all --json docs/bench/results.json --plots docs/bench --markdown docs/bench/results.md
 
-bench-quick: venv
-	$(PY) -m mfpm_ros.bench.cli --quick --setting both --json out/bench-quick.json --plots out/bench-quick
+bench-quick: venv out/mocap/cmu_retargeted.npz
+	$(PY) -m mfpm_ros.bench.cli --quick --setting all --json out/bench-quick.json --plots out/bench-quick
+
+# The open pose prior, rebuilt from the CMU BVH files: every clip retargeted onto the open body
+# model (out/mocap/cmu_retargeted.npz, about 15 CPU-minutes), then the mixture fitted to the
+# train subjects' poses (mfpm_ros/data/open_pose_prior.npz). Deterministic for the same files.
+CMU_BVH_DIR ?= $(CURDIR)/../shared/mocap/cmu
+POSE_PRIOR_JOBS ?= 2
+pose-prior: venv
+	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.mocap retarget --bvh-dir $(CMU_BVH_DIR) --jobs $(POSE_PRIOR_JOBS) -o out/mocap/cmu_retargeted.npz
+	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.mocap prior --corpus out/mocap/cmu_retargeted.npz -o mfpm_ros/data/open_pose_prior.npz
+
+out/mocap/cmu_retargeted.npz:
+	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.mocap retarget --bvh-dir $(CMU_BVH_DIR) --jobs $(POSE_PRIOR_JOBS) -o $@
 
 node-bench: venv
 	$(PY) -m mfpm_ros.bench.node_bench

@@ -76,6 +76,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="pose prior of the fits (default: open; real-motion runs both)")
     p.add_argument("--gmm", metavar="PATH", default=None,
                    help="a mixture file in gmm_08.pkl's layout instead of the shipped open prior")
+    p.add_argument("--open-prior-weights", metavar="W,W,W,W", default=None,
+                   help="annealed pose prior weights with the open prior (default: the config's)")
     p.add_argument("--corpus", metavar="PATH", default=None,
                    help="retargeted CMU corpus for real-motion (default out/mocap/cmu_retargeted.npz)")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON here")
@@ -141,7 +143,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     digest = source_digest()            # the code this run uses, before anything can change
     all_priors = sorted({p for s in settings for p in priors_for(s)}, key=["open", "ranges"].index)
     try:
-        fitters = {(m, p): Fitter(fit_model, configs[m], pose_prior=p,
+        gmm_weights = {}
+        if args.open_prior_weights:
+            w = tuple(float(x) for x in args.open_prior_weights.split(","))
+            gmm_weights = {"pose_prior_weights": w, "open_prior_weights": w}
+        fitters = {(m, p): Fitter(fit_model, configs[m].replace(**gmm_weights) if p == "open"
+                                  else configs[m], pose_prior=p,
                                   gmm_path=args.gmm if p == "open" else None)
                    for m in methods for p in all_priors}
     except ModelFileError as e:
@@ -226,7 +233,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "peak_rss_mb": round(peak_rss_mb(), 1),
         "git_commit": _git_commit(), "source_sha256_16": digest,
         "fit_threads": getattr(configs["mfpm"], "threads", None),
-        "gmm": args.gmm,
+        "gmm": args.gmm, "open_prior_weights": args.open_prior_weights,
         "time_s": {k: round(v, 1) for k, v in spent.items()},
         "eval_joints": list(M.EVAL14_NAMES),
         "note": "latencies are wall clock on a shared machine; one process runs all methods"}

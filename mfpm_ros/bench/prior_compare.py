@@ -35,6 +35,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--candidates", default="8:full,16:full,32:full,8:diag,32:diag")
     p.add_argument("--methods", default="mfpm")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--weight-scales", default="",
+                   help="also run the first candidate with SMPLify's annealed pose prior weights "
+                        "times each of these factors, e.g. 0.5,2")
     args = p.parse_args(argv)
 
     from mfpm_ros.bench import cli
@@ -56,10 +59,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         arrays = build_prior(corpus, path, n_components=k, covariance_type=cov,
                              clip_fraction=frac, seed=args.seed)
         runs.append((name, path, arrays))
-    for name, path, arrays in runs:
+    from mfpm_ros.fitting.config import FitConfig
+    smplify = FitConfig().pose_prior_weights
+    scaled = []
+    for f in [float(x) for x in args.weight_scales.split(",") if x.strip()]:
+        name, path, arrays = runs[1]
+        scaled.append((f"{name}_w{f:g}", path, arrays,
+                       ",".join(f"{w * f:g}" for w in smplify)))
+    for name, path, arrays, *weights in runs + scaled:
         js = out / f"{name}.json"
         extra = ["--pose-prior", "ranges"] if path is None else \
             ["--pose-prior", "open", "--gmm", str(path)]
+        if weights:
+            extra += ["--open-prior-weights", weights[0]]
         code = cli.main(bench_args + extra + ["--json", str(js)])
         if code:
             return code

@@ -97,8 +97,12 @@ class FitConfig:
     yaw_sign_min_deg: float = 20.0
 
     # --- stage 3: body, SMPLify's annealing ------------------------------------------------------
-    # [SMPLify] fit_3d.py: opt_weights = zip([4.04e2, 4.04e2, 57.4, 4.78], [1e2, 5e1, 1e1, .5e1])
+    # [SMPLify] fit_3d.py: opt_weights = zip([4.04e2, 4.04e2, 57.4, 4.78], [1e2, 5e1, 1e1, .5e1]);
+    # used with the ranges prior and with a user's gmm_08.pkl
     pose_prior_weights: tuple[float, ...] = (404.0, 404.0, 57.4, 4.78)
+    # the same annealing steps with the shipped open prior (pose_prior='open'); None = SMPLify's
+    # pose_prior_weights. See for_prior.
+    open_prior_weights: tuple[float, ...] | None = None
     shape_prior_weights: tuple[float, ...] = (100.0, 50.0, 10.0, 5.0)
     # [SMPLify] the angle prior weight is 0.317 * the pose prior weight of the stage
     angle_prior_factor: float = 0.317
@@ -185,6 +189,10 @@ class FitConfig:
         if self.optimizer not in ("lm", "lbfgs", "adam"):
             raise ValueError(f"optimizer must be 'lm', 'lbfgs' or 'adam', not {self.optimizer!r}")
         self.pose_prior_weights = tuple(float(w) for w in self.pose_prior_weights)
+        if self.open_prior_weights is not None:
+            if len(self.open_prior_weights) != len(self.pose_prior_weights):
+                raise ValueError("open_prior_weights must have one entry per annealing step")
+            self.open_prior_weights = tuple(float(w) for w in self.open_prior_weights)
         self.shape_prior_weights = tuple(float(w) for w in self.shape_prior_weights)
         self.body_iterations = tuple(int(n) for n in self.body_iterations)
 
@@ -198,6 +206,14 @@ class FitConfig:
     @classmethod
     def mfpm_no_head(cls, **overrides) -> "FitConfig":
         return cls(**{"use_head_term": False, **overrides})
+
+    def for_prior(self, pose_prior: str) -> "FitConfig":
+        """This configuration with the annealed pose prior weights of ``pose_prior`` ('open',
+        'ranges', or 'gmm' for a user's file) as ``pose_prior_weights``."""
+        if pose_prior == "open" and self.open_prior_weights is not None \
+                and self.open_prior_weights != self.pose_prior_weights:
+            return dataclasses.replace(self, pose_prior_weights=self.open_prior_weights)
+        return self
 
     def replace(self, **changes) -> "FitConfig":
         return dataclasses.replace(self, **changes)

@@ -146,13 +146,13 @@ class Fitter:
                  gmm_path: str | None = None, device: str = "cpu",
                  pose_prior: str = "open") -> None:
         self.model = model
+        self.pose_prior = "gmm" if gmm_path else pose_prior
         self.config = config if config is not None else FitConfig()
         self.device = torch.device(device)
         self.model64 = _model_as_float64(model, self.device)
         self.forward = KeypointForward(self.model64)
         self.landmark_names = self.forward.landmark_names
         prior_file = Pr.pose_prior_path(pose_prior, gmm_path)
-        self.pose_prior = "gmm" if gmm_path else pose_prior
         self.gmm = Pr.load_gmm(prior_file).to(torch.float64, self.device) if prior_file else None
         self.spheres = Pr.build_spheres(self.model64).to(torch.float64, self.device)
         lo, hi = Pr.range_limits_rad()
@@ -168,6 +168,17 @@ class Fitter:
         self._output_rotation_joints = torch.as_tensor(keypoint_rotation_joints("body25"))
         surface = model.surface_vertex_count
         self._surface = surface if surface and surface > 0 else model.num_vertices
+
+    @property
+    def config(self) -> FitConfig:
+        """The configuration the stages use: the one given, with the annealed pose prior
+        weights of the prior in use (``FitConfig.for_prior``)."""
+        return self._config
+
+    @config.setter
+    def config(self, value: FitConfig) -> None:
+        self._given_config = value
+        self._config = value.for_prior(self.pose_prior)
 
     def neutral_sigma(self, config: FitConfig) -> torch.Tensor:
         """(69,) width of the neutral pull per pose component (see FitConfig)."""

@@ -12,6 +12,13 @@ DEFAULT_COMPONENTS = 8
 DEFAULT_COVARIANCE = "full"
 
 
+def _default_cache(output):
+    from pathlib import Path
+
+    from .dataset import default_corpus_path
+    return (Path(output) if output else default_corpus_path()).parent / "clips"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m mfpm_ros.mocap", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -26,6 +33,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     rt.add_argument("--jobs", type=int, default=1, help="clips retargeted at once (processes)")
     rt.add_argument("-o", "--output", default=None,
                     help="output .npz (default out/mocap/cmu_retargeted.npz)")
+    rt.add_argument("--cache", default=None,
+                    help="folder keeping each clip's result, reused by a later run with the "
+                         "same files and settings (default: <output folder>/clips)")
     pr = sub.add_parser("prior", help="fit the open pose prior to the retargeted train clips")
     pr.add_argument("--corpus", default=None,
                     help="retargeted corpus (default out/mocap/cmu_retargeted.npz)")
@@ -64,6 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                       scale=args.bvh_scale,
                                       clips=args.clips.split(",") if args.clips else None,
                                       jobs=max(1, args.jobs),
+                                      cache_dir=args.cache or _default_cache(args.output),
                                       log=lambda m: print(m, flush=True))
         except (FileNotFoundError, BVHError, RuntimeError) as e:
             print(f"mfpm_ros.mocap: {e}", file=sys.stderr)

@@ -92,12 +92,23 @@ def _retarget_one(info: ClipInfo, model, kf_fit, kf_full, rest_joints, config, s
     return release, result, out.joints.numpy(), gt
 
 
-class _Worker:
-    """Retargets clips in one process (the models are built once per process)."""
+def _cache_key(info: ClipInfo, config: RetargetConfig, scale) -> str:
+    """A clip's cache name: the file (name, size, mtime), the settings and the corpus version."""
+    import hashlib
+    st = info.path.stat()
+    text = repr((info.path.name, st.st_size, int(st.st_mtime), config, scale, CORPUS_VERSION))
+    return f"{info.clip}-{hashlib.sha256(text.encode()).hexdigest()[:12]}.npz"
 
-    def __init__(self, config: RetargetConfig, scale):
+
+class _Worker:
+    """Retargets clips in one process (the models are built once per process); with a cache
+    folder, each clip's result is kept there and reused by a later run with the same file and
+    settings (a long run that stopped resumes)."""
+
+    def __init__(self, config: RetargetConfig, scale, cache_dir=None):
         torch.set_num_threads(1)
         self.config, self.scale = config, scale
+        self.cache_dir = Path(cache_dir) if cache_dir else None
         self.model = load_body_model(dtype=torch.float64)
         # joints and rotations only: pose correctives move vertices, never joints
         self.kf_fit = KeypointForward(dataclasses.replace(self.model, posedirs=None),
@@ -109,20 +120,46 @@ class _Worker:
 
     def __call__(self, info: ClipInfo):
         cpu = time.process_time()
+        cached = self.cache_dir / _cache_key(info, self.config, self.scale) \
+            if self.cache_dir else None
+        if cached is not None and cached.exists():
+            return info, _load_cached(cached), "", float(np.load(cached)["cpu_seconds"])
         try:
             out = _retarget_one(info, self.model, self.kf_fit, self.kf_full, self.rest_joints,
                                 self.config, self.scale)
         except BVHError as e:
             return info, None, str(e), 0.0
-        return info, out, "", time.process_time() - cpu
+        spent = time.process_time() - cpu
+        if cached is not None:
+            release, r, joints, gt = out
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cached.with_suffix(".tmp.npz")
+            np.savez(tmp, release=release.name, betas=r.betas, global_orient=r.global_orient,
+                     body_pose=r.body_pose, transl=r.transl, offsets=r.offsets,
+                     errors_m=r.errors_m, frames=r.frames, seconds=r.seconds, joints=joints,
+                     gt=gt, cpu_seconds=spent)
+            tmp.replace(cached)
+        return info, out, "", spent
+
+
+def _load_cached(path: Path):
+    from .retarget import RetargetResult
+    from .skeletons import RELEASES
+    with np.load(path, allow_pickle=False) as d:
+        release = RELEASES[str(d["release"])]
+        result = RetargetResult(
+            betas=d["betas"], global_orient=d["global_orient"], body_pose=d["body_pose"],
+            transl=d["transl"], offsets=d["offsets"], errors_m=d["errors_m"],
+            targets=release.targets, frames=d["frames"], seconds=float(d["seconds"]))
+        return release, result, d["joints"], d["gt"]
 
 
 _WORKER: _Worker | None = None
 
 
-def _pool_init(config, scale):
+def _pool_init(config, scale, cache_dir):
     global _WORKER
-    _WORKER = _Worker(config, scale)
+    _WORKER = _Worker(config, scale, cache_dir)
 
 
 def _pool_run(info):
@@ -131,10 +168,10 @@ def _pool_run(info):
 
 def retarget_corpus(bvh_dir=None, out_path=None, *, config: RetargetConfig = RetargetConfig(),
                     scale: float | None = None, clips: list[str] | None = None, jobs: int = 1,
-                    log=print) -> dict:
+                    cache_dir=None, log=print) -> dict:
     """Retarget every clip (or the named ``clips``) of ``bvh_dir`` and write ``out_path``
     (default :func:`default_corpus_path`), ``jobs`` clips at a time (one process and one
-    torch thread each). Returns the report (also written next to it as ``<name>.json``): per
+    torch thread each; ``cache_dir``: keep and reuse each clip's result there). Returns the report (also written next to it as ``<name>.json``): per
     clip the residuals, frames, wall and CPU seconds, and the dropped clips."""
     infos = find_clips(bvh_dir)
     if clips:
@@ -144,10 +181,11 @@ def retarget_corpus(bvh_dir=None, out_path=None, *, config: RetargetConfig = Ret
     started, cpu_total = time.perf_counter(), 0.0
     if jobs > 1:
         import multiprocessing
-        pool = multiprocessing.get_context("spawn").Pool(jobs, _pool_init, (config, scale))
+        pool = multiprocessing.get_context("spawn").Pool(jobs, _pool_init,
+                                                         (config, scale, cache_dir))
         results = pool.imap(_pool_run, infos)
     else:
-        pool, worker = None, _Worker(config, scale)
+        pool, worker = None, _Worker(config, scale, cache_dir)
         results = map(worker, infos)
     kept, report, dropped = [], {}, []
     for n, (info, out, error, cpu) in enumerate(results, 1):
