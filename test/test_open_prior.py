@@ -88,3 +88,74 @@ def test_bad_prior_files_name_the_file(tmp_path):
         Pr.load_gmm(tmp_path / "junk.npz")
     with pytest.raises(ModelFileError, match=r"absent\.npz: no such GMM file"):
         Pr.load_gmm(tmp_path / "absent.npz")
+
+
+def _depth_case_keypoints(model):
+    """A noise-free frame of held-out test subject 02 (CMU 02_02, frame 57: walking, the right
+    hip flexed about 30 degrees, the left forearm pointing forward), retargeted onto the body
+    model and seen from the front: body25 keypoints (25,3) px, the true joints (25,3) in the
+    camera frame, the camera."""
+    import dataclasses
+
+    from mfpm_ros.fitting import Camera
+    from mfpm_ros.mocap.bvh import read_bvh
+    from mfpm_ros.mocap.retarget import (RetargetConfig, clip_targets, initial_pose, retarget,
+                                         subsample_indices)
+    from mfpm_ros.mocap.skeletons import release_for
+    from mfpm_ros.model.forward import KeypointForward
+    from mfpm_ros.model.keypoints import keypoint_regressor
+    from shared_data import shared_path
+    clip = read_bvh(shared_path("cmu/02_02.bvh.xz"))
+    release = release_for(clip.skeleton)
+    frames = subsample_indices(clip.num_frames, clip.fps, 30.0, True)
+    frames = frames[(frames >= 29) & (frames < 89)]              # 0.5 s around frame 57
+    kf = KeypointForward(dataclasses.replace(model, posedirs=None), landmark_names=())
+    z = lambda *s: torch.zeros(*s, dtype=torch.float64)  # noqa: E731
+    rest = kf(z(1, 10), z(1, 3), z(1, 69), z(1, 3)).joints[0].detach().numpy()
+    result = retarget(clip_targets(clip, release, frames), release.targets, model,
+                      RetargetConfig(), frames=frames, forward=kf,
+                      init=initial_pose(clip, release, rest, frames))
+    i = int(np.flatnonzero(frames == 57)[0])
+    p = torch.as_tensor(result.params()[i:i + 1])
+    full = KeypointForward(model)
+    with torch.no_grad():
+        out = full(p[:, :10], p[:, 10:13], p[:, 13:82], torch.zeros(1, 3, dtype=torch.float64))
+    reg = keypoint_regressor(model, "body25").double()
+    world = (reg @ torch.cat([out.joints, out.landmarks], 1))[0].numpy()     # (25,3), y up
+    # the camera 4 m in front of the person (along the torso's facing), at pelvis height
+    from mfpm_ros.bench.metrics import facing_direction
+    f = facing_direction(world) * np.array([1.0, 0.0, 1.0])
+    z = -f / np.linalg.norm(f)                           # optical axis: towards the person
+    x = np.cross(z, [0.0, 1.0, 0.0])                     # image right
+    R = np.stack([x, np.cross(z, x), z])                 # rows: x right, y down, z forward
+    cam_pts = (world - world[8]) @ R.T + np.array([0.0, 0.0, 4.0])
+    camera = Camera.from_image(1280, 720, 900.0)
+    uv = np.stack([900.0 * cam_pts[:, 0] / cam_pts[:, 2] + 640.0,
+                   900.0 * cam_pts[:, 1] / cam_pts[:, 2] + 360.0], 1)
+    return np.concatenate([uv, np.ones((25, 1))], 1), cam_pts, camera
+
+
+@pytest.mark.shared_data("cmu/02_02.bvh.xz")
+def test_depth_ambiguity_resolved_by_the_open_prior_not_by_ranges():
+    """Noise-free, seen from the front, a forward-flexed hip and a forearm pointing at the
+    camera project almost like a straight leg and a forearm bent back: only a prior that knows
+    how people move puts them on the right side in depth."""
+    from mfpm_ros.fitting import FitConfig, Fitter
+    from mfpm_ros.model.body_model import load_body_model
+    model = load_body_model(dtype=torch.float64)
+    keypoints, truth, camera = _depth_case_keypoints(model)
+    R_HIP, R_KNEE, L_ELBOW, L_WRIST = 9, 10, 6, 7
+    # the truth: the knee 15+ cm nearer the camera than the hip, the wrist than the elbow
+    assert truth[R_HIP, 2] - truth[R_KNEE, 2] > 0.15
+    assert truth[L_ELBOW, 2] - truth[L_WRIST, 2] > 0.15
+
+    def depth_gaps(prior: str):
+        fit = Fitter(model, FitConfig(), pose_prior=prior).fit(keypoints[None], "body25",
+                                                              camera)[0]
+        j = fit.joints3d
+        return j[R_HIP, 2] - j[R_KNEE, 2], j[L_ELBOW, 2] - j[L_WRIST, 2]
+
+    knee, wrist = depth_gaps("open")
+    assert knee > 0.05 and wrist > 0.05, (knee, wrist)
+    knee_r, wrist_r = depth_gaps("ranges")
+    assert knee_r < 0.05 or wrist_r < 0.05, (knee_r, wrist_r)
