@@ -55,7 +55,7 @@ from mfpm_ros.bench import metrics as M
 from mfpm_ros.bench.plan import FULL, METHODS, QUICK, RATE_HZ, STRIDE, make_clips, plan_for
 from mfpm_ros.bench.plots import write_plots
 from mfpm_ros.bench.report import _git_commit, _machine, markdown_tables, peak_rss_mb, source_digest
-from mfpm_ros.bench.run import MethodRuns, _camera, run_methods
+from mfpm_ros.bench.run import MethodRuns, run_methods
 from mfpm_ros.bench.score import _mean, check_targets, score
 from mfpm_ros.bench.real_motion import LIMB12, SETTING as REAL, make_real_clips
 from mfpm_ros.bench.synth import ACTIONS, SETTINGS, canonical_name, make_sequence
@@ -157,7 +157,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Warm up (first-call allocations, lazy imports) outside the timings.
     warm_seq = make_sequence("Walking", seconds=2 / RATE_HZ, rate_hz=RATE_HZ, seed=args.seed + 99991)
     for f in fitters.values():
-        f.fit(warm_seq.frames[0].keypoints, warm_seq.layout, _camera(warm_seq.fit_camera))
+        f.fit(warm_seq.frames[0].keypoints, warm_seq.layout, warm_seq.fit_camera)
 
     columns_of = {s: (real.groups if s == REAL else actions) for s in settings}
     total = sum(len(columns_of[s]) * plan.frames * len(methods) * len(priors_for(s))

@@ -27,10 +27,11 @@ import numpy as np
 
 from mfpm_ros.bench import metrics as M
 from mfpm_ros.bench.plan import RATE_HZ, STRIDE, BenchPlan, Clip
-from mfpm_ros.bench.synth import PinholeCamera, SynthConfig, SynthFrame, SynthSequence
+from mfpm_ros.bench.synth import SynthConfig, SynthFrame, SynthSequence
 from mfpm_ros.bench.synth.bodies import _layout_names
 from mfpm_ros.bench.synth.corruption import detect
 from mfpm_ros.bench.synth.sequence import _camera_pose, _rng
+from mfpm_ros.geometry import Camera
 
 SETTING = "real-motion"
 #: the 12 limb joints (BODY_25 indices): the mocap's joint centres
@@ -120,8 +121,8 @@ def make_real_clips(data: RealMotionData, group: str, plan: BenchPlan, seed: int
         cam_pts = np.einsum("ij,tkj->tki", R_cw, j25 - c_w)            # (t,25,3)
         fwd = np.einsum("ij,tj->ti", R_cw, data.head_rot[rows][:, :, 2])
         left = np.einsum("ij,tj->ti", R_cw, data.head_rot[rows][:, :, 0])
-        camera = PinholeCamera(scene.focal_px, scene.focal_px, scene.width / 2.0,
-                               scene.height / 2.0, scene.width, scene.height)
+        camera = Camera(scene.focal_px, scene.focal_px, scene.width / 2.0, scene.height / 2.0,
+                        scene.width, scene.height)
         frames = []
         for i in range(len(rows)):
             prng = _rng(seed, SETTING, group, w, "corruption", layout, i)

@@ -93,10 +93,14 @@ def _retarget_one(info: ClipInfo, model, kf_fit, kf_full, rest_joints, config, s
 
 
 def _cache_key(info: ClipInfo, config: RetargetConfig, scale) -> str:
-    """A clip's cache name: the file (name, size, mtime), the settings and the corpus version."""
+    """A clip's cache name: the file (name, size, mtime), the body model file, the settings and
+    the corpus version."""
     import hashlib
-    st = info.path.stat()
-    text = repr((info.path.name, st.st_size, int(st.st_mtime), config, scale, CORPUS_VERSION))
+
+    from ..model.body_model import open_model_path
+    st, model = info.path.stat(), open_model_path().stat()
+    text = repr((info.path.name, st.st_size, int(st.st_mtime), model.st_size,
+                 int(model.st_mtime), config, scale, CORPUS_VERSION))
     return f"{info.clip}-{hashlib.sha256(text.encode()).hexdigest()[:12]}.npz"
 
 

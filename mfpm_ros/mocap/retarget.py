@@ -43,6 +43,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ..geometry.rotations import matrix_to_axis_angle
 from ..model.body_model import BodyModel
 from ..model.forward import KeypointForward
 from ..model.skeleton import JOINT_INDEX as _J
@@ -93,13 +94,6 @@ class RetargetResult:
         T = len(self.frames)
         return np.concatenate([np.repeat(self.betas[None], T, 0), self.global_orient,
                                self.body_pose, self.transl], axis=1)
-
-
-def matrix_to_axis_angle(matrices: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrices -> (..., 3) axis-angle (scipy's, angle in [0, pi])."""
-    from scipy.spatial.transform import Rotation
-    m = np.asarray(matrices, dtype=np.float64)
-    return Rotation.from_matrix(m.reshape(-1, 3, 3)).as_rotvec().reshape(m.shape[:-2] + (3,))
 
 
 def subsample_indices(num_frames: int, fps: float, rate_hz: float, skip_first: bool) -> np.ndarray:

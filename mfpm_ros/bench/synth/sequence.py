@@ -8,14 +8,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mfpm_ros.geometry import Camera
+from mfpm_ros.geometry.rotations import about_axis, euler_to_matrix, matrix_to_axis_angle
 from mfpm_ros.model.skeleton import JOINT_INDEX
 
 from .actions import ACTION_SPECS, DEFAULT_SECONDS, SETTINGS, canonical_name
 from .bodies import (_default_model, _dominant_joint_of_landmarks, _layout_names, _perturbed_model,
-                     _regressor)
-from .config import PinholeCamera, SceneConfig, SynthConfig
+                     _regressor, random_adult_betas)
+from .config import SceneConfig, SynthConfig
 from .corruption import detect
-from .motion import _path, _rot, action_pose, euler_to_matrix, matrix_to_axis_angle
+from .motion import _path, action_pose
 
 HEAD_JOINT = JOINT_INDEX["head"]
 
@@ -47,8 +49,8 @@ class SynthSequence:
     layout: str
     rate_hz: float
     seed: int
-    camera: PinholeCamera
-    fit_camera: PinholeCamera
+    camera: Camera
+    fit_camera: Camera
     people: list[PersonInfo]
     frames: list[SynthFrame]
     faces: np.ndarray              # (F,3)
@@ -179,7 +181,7 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     head_lm = np.isin(np.array(lm_names), ["nose", "left_eye", "right_eye", "left_ear", "right_ear"])
 
     # Camera: true intrinsics, and what the fitter is told.
-    cam = PinholeCamera(scene.focal_px, scene.focal_px, scene.width / 2.0, scene.height / 2.0,
+    cam = Camera(scene.focal_px, scene.focal_px, scene.width / 2.0, scene.height / 2.0,
                         scene.width, scene.height)
     fit_cam = cam
     if mismatch:
@@ -222,11 +224,11 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
     tb = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=dtype)
     for p in range(people):
         prng = _rng(seed, name, p, "shape")
-        betas = np.clip(prng.normal(0.0, cfg.shape_sd, 10), -cfg.shape_clip, cfg.shape_clip)
+        betas = random_adult_betas(model, prng, cfg)
         euler, heading, pos = _person_motion(
             name, actions[p], p, t, seed, cfg, enters[p], entries[p],
             face_camera + _rng(seed, name, p, "face").uniform(-30, 30))
-        R_root = _rot(1, heading) @ euler_to_matrix(euler[:, 0])        # heading, then lean
+        R_root = about_axis("y", np.radians(heading)) @ euler_to_matrix(euler[:, 0])  # heading, lean
         body_pose = matrix_to_axis_angle(euler_to_matrix(euler[:, 1:])).reshape(n_frames, 69)
         mrng = _rng(seed, name, p, "mismatch")
         pmodel = _perturbed_model(model, mrng, cfg.mismatch, betas) if mismatch else model
