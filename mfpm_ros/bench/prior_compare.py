@@ -35,6 +35,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--candidates", default="8:full,16:full,32:full,8:diag,32:diag")
     p.add_argument("--methods", default="mfpm")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-reference", action="store_true",
+                   help="skip the ranges prior's run (when a full benchmark run has it)")
     p.add_argument("--weight-scales", default="",
                    help="also run the first candidate with SMPLify's annealed pose prior weights "
                         "times each of these factors, e.g. 0.5,2")
@@ -51,7 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                   args.methods, "--seed", str(args.seed)]
     if args.corpus:
         bench_args += ["--corpus", args.corpus]
-    runs = [("ranges", None, None)]
+    runs = [] if args.no_reference else [("ranges", None, None)]
     for spec in args.candidates.split(","):
         k, cov, frac = _parse(spec)
         name = f"prior_{k}_{cov}" + ("" if frac == 1.0 else f"_{frac:g}")
@@ -63,7 +65,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     smplify = FitConfig().pose_prior_weights
     scaled = []
     for f in [float(x) for x in args.weight_scales.split(",") if x.strip()]:
-        name, path, arrays = runs[1]
+        name, path, arrays = next(r for r in runs if r[1] is not None)
         scaled.append((f"{name}_w{f:g}", path, arrays,
                        ",".join(f"{w * f:g}" for w in smplify)))
     for name, path, arrays, *weights in runs + scaled:
