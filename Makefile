@@ -11,7 +11,7 @@ endif
 STAMP := $(VENV)/.mfpm-installed
 PYTEST_ARGS ?=
 
-.PHONY: venv test demo bench bench-quick open-model lifter node-bench soak clean
+.PHONY: venv test demo bench bench-quick open-model pose-prior lifter node-bench soak clean
 
 venv: $(STAMP)
 
@@ -33,25 +33,30 @@ open-model: venv
 # train subjects (out/mocap/cmu_retargeted.npz, see pose-prior): fixed seeds, one trainer thread
 # and one data process, about an hour on 2 idle cores. Prints the loss curve, draws
 # docs/lifter/training.png, writes mfpm_ros/data/open_lifter.npz.
-LIFTER_STEPS ?= 12000
+LIFTER_STEPS ?= 10000
 lifter: venv out/mocap/cmu_retargeted.npz
 	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.lifter.training.train --data mocap --corpus out/mocap/cmu_retargeted.npz --steps $(LIFTER_STEPS) --out mfpm_ros/data/open_lifter.npz --png docs/lifter/training.png
 
-bench: venv
-	$(PY) -m mfpm_ros.bench.cli --setting both --json docs/bench/results.json --plots docs/bench --markdown docs/bench/results.md
+# real-motion needs the retargeted CMU corpus that `make pose-prior` writes
+bench: venv out/mocap/cmu_retargeted.npz
+	$(PY) -m mfpm_ros.bench.cli --setting all --json docs/bench/results.json --plots docs/bench --markdown docs/bench/results.md
 
-bench-quick: venv
-	$(PY) -m mfpm_ros.bench.cli --quick --setting both --json out/bench-quick.json --plots out/bench-quick
+bench-quick: venv out/mocap/cmu_retargeted.npz
+	$(PY) -m mfpm_ros.bench.cli --quick --setting all --json out/bench-quick.json --plots out/bench-quick
 
-node-# The learned initial pose (mfpm_ros/lifter), trained on the CPU from the retargeted CMU corpus's
-# train subjects (out/mocap/cmu_retargeted.npz, see pose-prior): fixed seeds, one trainer thread
-# and one data process, about an hour on 2 idle cores. Prints the loss curve, draws
-# docs/lifter/training.png, writes mfpm_ros/data/open_lifter.npz.
-LIFTER_STEPS ?= 12000
-lifter: venv out/mocap/cmu_retargeted.npz
-	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.lifter.training.train --data mocap --corpus out/mocap/cmu_retargeted.npz --steps $(LIFTER_STEPS) --out mfpm_ros/data/open_lifter.npz --png docs/lifter/training.png
+# The open pose prior, rebuilt from the CMU BVH files: every clip retargeted onto the open body
+# model (out/mocap/cmu_retargeted.npz, about 15 CPU-minutes), then the mixture fitted to the
+# train subjects' poses (mfpm_ros/data/open_pose_prior.npz). Deterministic for the same files.
+CMU_BVH_DIR ?= $(CURDIR)/../shared/mocap/cmu
+POSE_PRIOR_JOBS ?= 2
+pose-prior: venv
+	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.mocap retarget --bvh-dir $(CMU_BVH_DIR) --jobs $(POSE_PRIOR_JOBS) -o out/mocap/cmu_retargeted.npz
+	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.mocap prior --corpus out/mocap/cmu_retargeted.npz -o mfpm_ros/data/open_pose_prior.npz
 
-bench: venv
+out/mocap/cmu_retargeted.npz:
+	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.mocap retarget --bvh-dir $(CMU_BVH_DIR) --jobs $(POSE_PRIOR_JOBS) -o $@
+
+node-bench: venv
 	$(PY) -m mfpm_ros.bench.node_bench
 
 soak: venv

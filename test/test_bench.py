@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-METHODS = ("smplify", "mfpm_no_head", "mfpm", "mfpm_tracking")
+from mfpm_ros.bench.plan import METHODS  # lifter_only, smplify, mfpm_no_head, mfpm_init_torso, ...
 
 
 @pytest.fixture(scope="module")

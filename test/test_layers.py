@@ -22,6 +22,7 @@ LAYERS: dict[str, int] = {
     "msg_adapters": 2,
     "mfpm_ros.fitting": 2,
     "mfpm_ros.lifter": 2,            # the lifter the fitter starts from (inference only)
+    "mfpm_ros.mocap": 2,             # BVH, retargeting, the prior builder: model only
     "mfpm_ros.ros": 3,
     "mfpm_ros.bags": 4,
     "mfpm_ros.bench": 4,

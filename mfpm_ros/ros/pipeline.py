@@ -25,6 +25,7 @@ from mfpm_ros.geometry import Camera, CameraInfoError
 
 LAYOUT_CHOICES = ("auto", "body25", "coco17", "coco18")
 INIT_CHOICES = ("lifter", "torso")         # fitting.init.INIT_CHOICES
+POSE_PRIORS = ("open", "ranges")           # fitting.priors.POSE_PRIORS
 DEVICE_CHOICES = ("cpu", "cuda")
 
 
@@ -35,6 +36,7 @@ class PipelineSettings:
     input_type: str = "float32_multiarray"
     keypoint_layout: str = "auto"          # 'auto': inferred from the keypoint count
     model_path: str = ""                   # '' = the shipped open body model
+    pose_prior: str = "open"               # 'open' (learned from CMU mocap) | 'ranges'
     gmm_path: str = ""                     # SMPLify's gmm_08.pkl, if the user has it
     focal_length_px: float = 1000.0        # used until a CameraInfo arrives
     image_width: int = 1280
@@ -59,6 +61,8 @@ class PipelineSettings:
             raise ValueError(f"device '{self.device}' is not one of {', '.join(DEVICE_CHOICES)}")
         if self.init not in INIT_CHOICES:
             raise ValueError(f"init '{self.init}' is not one of {', '.join(INIT_CHOICES)}")
+        if self.pose_prior not in POSE_PRIORS:
+            raise ValueError(f"pose_prior '{self.pose_prior}' is not one of {', '.join(POSE_PRIORS)}")
         positive = {"focal_length_px": self.focal_length_px, "image_width": self.image_width,
                     "image_height": self.image_height, "max_people": self.max_people}
         for name, value in positive.items():
@@ -79,7 +83,7 @@ TIMING_KEYS = ("fit_latency_mean_ms", "fit_latency_p95_ms")
 
 # Settings whose change needs a new model / fitter rather than a new config.
 # (init: the lifter's weights are loaded, and a bad file reported, when it is switched on)
-_MODEL_SETTINGS = ("model_path", "gmm_path", "device", "init")
+_MODEL_SETTINGS = ("model_path", "pose_prior", "gmm_path", "device", "init")
 
 
 def fitter_key(settings: PipelineSettings) -> tuple:
@@ -154,7 +158,8 @@ class Pipeline:
         s = self.settings
         if fitter is None:
             model = load_body_model(s.model_path or None, device=s.device)
-            fitter = Fitter(model, s.fit_config(), gmm_path=s.gmm_path or None, device=s.device)
+            fitter = Fitter(model, s.fit_config(), gmm_path=s.gmm_path or None, device=s.device,
+                            pose_prior=s.pose_prior)
         self.model = fitter.model
         self.fitter = fitter
         self.tracker = Tracker(self.fitter)

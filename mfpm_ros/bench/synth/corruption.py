@@ -133,3 +133,22 @@ def corrupt(clean: np.ndarray, occluded: np.ndarray, camera: Camera, names: Sequ
     one of :func:`corrupt_batch`."""
     return corrupt_batch(np.asarray(clean)[None], np.asarray(occluded)[None],
                          np.array([[camera.width, camera.height]]), names, rng, cfg)[0]
+
+
+def detect(points: np.ndarray, nose: np.ndarray, head_fwd: np.ndarray, head_left: np.ndarray,
+           camera: Camera, names: Sequence[str], rng: np.random.Generator,
+           cfg: CorruptionConfig, min_visible: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """What a detector reports for one person in one frame: points (K,3) in the camera frame
+    (the layout's keypoints), nose (3,) and the head's forward / left unit vectors (camera
+    frame) for the face's self-occlusion. Returns (detections (K,3), clean (K,3)), or None when
+    fewer than ``min_visible`` points are inside the image (the detector misses the person)."""
+    in_front = camera.in_front(points)          # behind the camera: missing, xy 0
+    uv = np.where(in_front[:, None], camera.project(points), 0.0)
+    clean = np.concatenate([uv, in_front[:, None].astype(float)], 1)
+    occ = (_head_occlusion(names, head_fwd, head_left, -nose / np.linalg.norm(nose))
+           | _torso_occlusion(uv, points[:, 2], names))
+    det = corrupt(clean, occ, camera, names, rng, cfg)
+    inside = camera.inside(clean) & in_front
+    if inside.sum() < min_visible:
+        return None
+    return det, clean

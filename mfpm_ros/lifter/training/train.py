@@ -50,7 +50,7 @@ __all__ = ["TrainConfig", "train", "loss_terms", "main"]
 
 @dataclass(frozen=True)
 class TrainConfig:
-    steps: int = 12000
+    steps: int = 10000
     batch: int = 256
     lr: float = 1e-3                 # [Martinez] Adam, 1e-3
     lr_final: float = 2e-5           # [ours] cosine decay to this
