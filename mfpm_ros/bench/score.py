@@ -144,9 +144,25 @@ def score(run: MethodRuns, actions: Sequence[str], pa_joints=M.EVAL14) -> dict:
 
 def lifter_targets(setting: str, ms: dict) -> list[dict]:
     """The learned initial pose's targets: mfpm from the lifter at least 15 % below mfpm from
-    the torso, its cold fit p50 at most 50 ms per person."""
+    the torso (synthetic settings), its cold fit p50 at most 50 ms per person; on real motion
+    mfpm at most 45 mm and lifter_only at most 60 mm PA-MPJPE, flips below 1 %, head error at
+    most 15 degrees."""
     out = []
-    if "mfpm" in ms and "mfpm_init_torso" in ms:
+    if setting == "real-motion":
+        limits = (("mfpm", "pa_mpjpe", 45.0), ("lifter_only", "pa_mpjpe", 60.0),
+                  ("mfpm", "flip_rate", 0.01), ("mfpm", "head_err_deg", 15.0))
+        for method, key, limit in limits:
+            if method not in ms:
+                continue
+            value = ms[method]["pa_mpjpe_mm"]["mean"] if key == "pa_mpjpe" else ms[method][key]
+            if value is None:
+                continue
+            unit = {"pa_mpjpe": "mm PA-MPJPE", "flip_rate": "flip rate", "head_err_deg": "deg head error"}[key]
+            shown = f"{100 * limit:.0f} %" if key == "flip_rate" else f"{limit:g}"
+            out.append({"setting": setting, "target": f"{method} {unit} {'<' if key == 'flip_rate' else '<='} {shown}",
+                        "pass": value < limit if key == "flip_rate" else value <= limit,
+                        "figures": {method: value}})
+    if "mfpm" in ms and "mfpm_init_torso" in ms and setting != "real-motion":
         lifted, torso = ms["mfpm"]["pa_mpjpe_mm"]["mean"], ms["mfpm_init_torso"]["pa_mpjpe_mm"]["mean"]
         if lifted is not None and torso is not None:
             out.append({"setting": setting, "target": "mfpm PA-MPJPE >= 15 % below mfpm_init_torso",
