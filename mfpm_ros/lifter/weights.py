@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from mfpm_ros import DATA_DIR
-from mfpm_ros.files import input_file_problem
+from mfpm_ros.model.npz_file import read_npz
 from mfpm_ros.model.safe_pickle import ModelFileError
 
 from .network import LifterNet, NetConfig
@@ -49,10 +49,10 @@ def save_weights(path: str | Path, net: LifterNet, meta: dict) -> None:
     partial.replace(path)
 
 
-def _text(npz, key: str, path: Path) -> dict:
-    if key not in npz.files:
+def _text(arrays: dict, key: str, path: Path) -> dict:
+    if key not in arrays:
         raise ModelFileError(f"{path}: missing {key!r}; not a lifter weights file")
-    value = npz[key]
+    value = arrays[key]
     if value.dtype.kind != "U" or value.ndim != 0:
         raise ModelFileError(f"{path}: {key!r} has dtype {value.dtype} and shape {value.shape}, "
                              "expected one text")
@@ -69,51 +69,32 @@ def read_weights(path: str | Path) -> tuple[LifterNet, dict]:
     """The network (eval mode, float32) and its training metadata from ``path``; raises
     :class:`ModelFileError` (module docstring)."""
     path = Path(path)
-    problem = input_file_problem(path, "lifter weights file")
-    if problem:
-        raise ModelFileError(f"{path}: {problem}")
-    key = None
+    arrays = read_npz(path, kind="lifter weights file", what="lifter weights")
+    config = _text(arrays, "config_json", path)
+    meta = _text(arrays, "meta_json", path)
+    if config.pop("format", None) != FORMAT:
+        raise ModelFileError(f"{path}: not a {FORMAT} lifter weights file")
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            if not isinstance(npz, np.lib.npyio.NpzFile):
-                raise ModelFileError(f"{path}: a single .npy array, not a lifter .npz archive")
-            config = _text(npz, "config_json", path)
-            meta = _text(npz, "meta_json", path)
-            if config.pop("format", None) != FORMAT:
-                raise ModelFileError(f"{path}: not a {FORMAT} lifter weights file")
-            try:
-                net_config = NetConfig(**config)
-            except TypeError as exc:
-                raise ModelFileError(f"{path}: unknown network configuration ({exc})") from None
-            net = LifterNet(net_config)
-            expected = _arrays(net)
-            names = set(npz.files) - {"config_json", "meta_json"}
-            missing, extra = sorted(set(expected) - names), sorted(names - set(expected))
-            if missing or extra:
-                raise ModelFileError(f"{path}: arrays do not match the network "
-                                     f"(missing {missing[:3]}, unexpected {extra[:3]})")
-            state = {}
-            for key in sorted(expected):
-                value = npz[key]
-                if value.dtype != np.float32:
-                    raise ModelFileError(f"{path}: {key!r} has dtype {value.dtype}, expected float32")
-                if value.shape != expected[key].shape:
-                    raise ModelFileError(f"{path}: {key!r} has shape {value.shape}, expected "
-                                         f"{expected[key].shape}")
-                if not np.isfinite(value).all():
-                    raise ModelFileError(f"{path}: {key!r} contains NaN or infinite values")
-                state[key] = torch.from_numpy(value.copy())
-    except ModelFileError:
-        raise
-    except ValueError as exc:
-        if "allow_pickle" in str(exc):
-            raise ModelFileError(f"{path}: array {key!r} is a pickled Python object; refused "
-                                 "(weights must be plain numbers)") from None
-        raise ModelFileError(f"{path}: not a readable .npz archive ({exc})") from None
-    except Exception as exc:  # noqa: BLE001 - BadZipFile, EOFError, zlib.error, OSError ...
-        where = f" while reading array {key!r}" if key else ""
-        raise ModelFileError(f"{path}: truncated or corrupt .npz archive{where} "
-                             f"({type(exc).__name__}: {exc})") from None
+        net = LifterNet(NetConfig(**config))
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise ModelFileError(f"{path}: unknown network configuration ({exc})") from None
+    expected = _arrays(net)
+    names = set(arrays) - {"config_json", "meta_json"}
+    missing, extra = sorted(set(expected) - names), sorted(names - set(expected))
+    if missing or extra:
+        raise ModelFileError(f"{path}: arrays do not match the network "
+                             f"(missing {missing[:3]}, unexpected {extra[:3]})")
+    state = {}
+    for key in sorted(expected):
+        value = arrays[key]
+        if value.dtype != np.float32:
+            raise ModelFileError(f"{path}: {key!r} has dtype {value.dtype}, expected float32")
+        if value.shape != expected[key].shape:
+            raise ModelFileError(f"{path}: {key!r} has shape {value.shape}, expected "
+                                 f"{expected[key].shape}")
+        if not np.isfinite(value).all():
+            raise ModelFileError(f"{path}: {key!r} contains NaN or infinite values")
+        state[key] = torch.from_numpy(value.copy())
     net.load_state_dict(state, strict=False)
     net.eval()
     return net, meta

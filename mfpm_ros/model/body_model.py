@@ -29,6 +29,7 @@ import torch
 
 from .population import ARRAY_NAMES as _POPULATION_ARRAYS
 from .population import ShapePopulation, population_from_arrays, population_problem
+from .npz_file import read_npz
 from .safe_pickle import ModelFileError, UnsafePickleError, safe_load_pickle
 from mfpm_ros import DATA_DIR
 from mfpm_ros.files import input_file_problem
@@ -242,31 +243,9 @@ def _read_arrays(path: Path) -> dict[str, Any]:
 
 
 def _read_npz(path: Path) -> dict[str, Any]:
-    arrays: dict[str, Any] = {}
-    key = None
-    try:
-        # allow_pickle=False: an npz member that is a pickled object array (SMPL-X files carry
-        # a few we do not need) is never unpickled; reading one we need fails below
-        npz = np.load(path, allow_pickle=False)
-        if not isinstance(npz, np.lib.npyio.NpzFile):
-            raise ModelFileError(f"{path}: holds a single .npy array, not an .npz archive of "
-                                 "model arrays")
-        with npz:
-            for key in (*_REQUIRED, *_OPTIONAL):
-                if key in npz.files:
-                    arrays[key] = npz[key]
-    except ModelFileError:
-        raise
-    except ValueError as exc:
-        if "allow_pickle" in str(exc) and key is not None:
-            raise ModelFileError(f"{path}: array {key!r} is a pickled Python object; refused "
-                                 "(model arrays must be plain numbers)") from None
-        raise ModelFileError(f"{path}: not a readable .npz archive ({exc})") from None
-    except Exception as exc:  # noqa: BLE001 - BadZipFile, EOFError, zlib.error, OSError ...
-        where = f" while reading array {key!r}" if key else ""
-        raise ModelFileError(f"{path}: truncated or corrupt .npz archive{where} "
-                             f"({type(exc).__name__}: {exc})") from None
-    return arrays
+    # allow_pickle=False: an npz member that is a pickled object array (SMPL-X files carry a
+    # few we do not need) is never unpickled; reading one we need fails
+    return read_npz(path, (*_REQUIRED, *_OPTIONAL))
 
 
 # --- validation ----------------------------------------------------------------------------
