@@ -10,9 +10,10 @@ body from the same keypoints. ``camera``: anything with ``fx, fy, cx, cy`` (the 
 Mirror symmetry: a person's left/right mirror image is as likely as the person, so the best
 lifter answers a mirrored input with the mirrored pose. The network is run on the input and on
 its mirror image (one batch of 2P) and the two answers are averaged after reflecting the second
-back (:func:`~.network.mirror_raw`, in the linear 6D form, so the average is exact); the
-hypotheses of the two are paired by orientation first. The result is exactly mirror-equivariant
-and averages out part of the network's error (test-time augmentation).
+back (:func:`~.network.mirror_raw`, in the linear 6D form, so the average is exact), hypothesis by
+hypothesis (the trained hypotheses face the same way to within a few degrees, so hypothesis h of
+the mirror image is the mirror of hypothesis h). The result is exactly mirror-equivariant and
+averages out part of the network's error (test-time augmentation).
 
 The batch norms are folded into the linear layers once at load; a lift is then six matrix
 products, the rotation conversions and the feature arithmetic (numpy).
@@ -55,14 +56,21 @@ class Lifter:
         self.config: NetConfig = net.config
         self._layers = fold_batch_norm(net)
         self._blocks = net.config.blocks
+        # the head of the mirrored half: mirror_raw is linear (a signed permutation P of the
+        # outputs), so reflecting the mirror image's answer back is the head with P folded in
+        w, b, _ = self._layers[-1]
+        flip = mirror_raw(torch.eye(len(b)), self.config)                      # (out,out) = P
+        self._mirror_head = ((w.T @ flip).T.contiguous(), b @ flip)
 
-    def _raw(self, x: torch.Tensor) -> torch.Tensor:
+    def _raw(self, x: torch.Tensor, trunk_only: bool = False) -> torch.Tensor:
         layers = self._layers
         w, b, _ = layers[0]
         h = torch.relu(torch.addmm(b, x, w.T))
         for block in range(self._blocks):
             (w1, b1, _), (w2, b2, _) = layers[1 + 2 * block], layers[2 + 2 * block]
             h = h + torch.relu(torch.addmm(b2, torch.relu(torch.addmm(b1, h, w1.T)), w2.T))
+        if trunk_only:
+            return h
         w, b, _ = layers[-1]
         return torch.addmm(b, h, w.T)
 
@@ -70,24 +78,10 @@ class Lifter:
         """Raw outputs averaged with those of the mirrored input (module docstring)."""
         people = len(vector)
         both = torch.from_numpy(np.ascontiguousarray(np.concatenate([vector, mirror_features(vector)])))
-        raw = self._raw(both)
-        plain, mirrored = raw[:people], mirror_raw(raw[people:], self.config)
-        hyps, per = self.config.hypotheses, self.config.per_hypothesis
-        if hyps == 2:
-            # pair hypotheses by orientation: swap where crossing them matches better
-            orient = lambda r: r[:, :hyps * per].reshape(people, hyps, per)[:, :, :6]  # noqa: E731
-            a, b = orient(plain), orient(mirrored)
-            same = (a - b).square().sum((1, 2))
-            cross = (a - b.flip(1)).square().sum((1, 2))
-            swap = cross < same
-            if bool(swap.any()):
-                rot = mirrored[:, :hyps * per].reshape(people, hyps, per)
-                logits = mirrored[:, hyps * per:hyps * per + hyps]
-                rot = torch.where(swap[:, None, None], rot.flip(1), rot)
-                logits = torch.where(swap[:, None], logits.flip(1), logits)
-                mirrored = torch.cat([rot.reshape(people, -1), logits,
-                                      mirrored[:, hyps * per + hyps:]], 1)
-        return 0.5 * (plain + mirrored)
+        h = self._raw(both, trunk_only=True)
+        w, b, _ = self._layers[-1]
+        wm, bm = self._mirror_head
+        return 0.5 * (torch.addmm(b, h[:people], w.T) + torch.addmm(bm, h[people:], wm.T))
 
     def lift(self, keypoints, layout: str, camera) -> Lift:
         kp = np.asarray(keypoints, dtype=np.float64)
@@ -103,7 +97,7 @@ class Lifter:
     def lift_features(self, vector: np.ndarray, ray_rotation: np.ndarray,
                       visible: np.ndarray) -> Lift:
         """The same from precomputed :func:`~.features.keypoint_features` (training data)."""
-        with torch.no_grad():
+        with torch.inference_mode():
             raw = self._symmetric_raw(vector) if self.symmetric else \
                 self._raw(torch.from_numpy(np.ascontiguousarray(vector)))
             out = decode(raw, self.config)
