@@ -18,13 +18,15 @@ import pytest
 from mfpm_ros.bags.mcap_io import BagError, BagWriter, open_bag
 from mfpm_ros.bags.make_bag import (TOPIC_CAMERA_INFO, TOPIC_GT_JOINTS, TOPIC_GT_SMPL,
                                TOPIC_KEYPOINTS, make_bag)
-from msg_adapters.encoders import YOLO_KEYPOINT_THRESHOLD
+
+from bag_helpers import read_rosbags
 
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / "bags"
 # Committed bag -> the input type its /keypoints carries.
 COMMITTED = {
     "demo.mcap": "float32_multiarray",
+    "leave.mcap": "float32_multiarray",
     "yolo.mcap": "yolo",
     "hri_skeleton2d.mcap": "hri_skeleton2d",
     "openpose_ros.mcap": "openpose_ros",
@@ -63,15 +65,8 @@ def read_with_mcap(path: Path):
 
 def read_with_rosbags(path: Path):
     """{topic: [(log_time, decoded)]} and {topic: msgtype} via rosbags' AnyReader."""
-    from rosbags.highlevel import AnyReader
-
-    messages, types = defaultdict(list), {}
-    with AnyReader([path]) as reader:
-        for connection in reader.connections:
-            types[connection.topic] = connection.msgtype
-        for connection, timestamp, raw in reader.messages():
-            messages[connection.topic].append((timestamp, reader.deserialize(raw, connection.msgtype)))
-    return messages, types
+    messages, types, _ = read_rosbags(path)
+    return {topic: [(t, msg) for t, msg, _ in entries] for topic, entries in messages.items()}, types
 
 
 @pytest.fixture(scope="module", params=sorted(COMMITTED))
@@ -97,7 +92,14 @@ def test_committed_bag_reads_back_with_mcap(committed):
     path, input_type = committed
     profile, messages, summary = read_with_mcap(path)
     assert profile == "ros2"
-    assert set(messages) == {TOPIC_CAMERA_INFO, TOPIC_KEYPOINTS, TOPIC_GT_JOINTS, TOPIC_GT_SMPL}
+    assert set(messages) == {TOPIC_CAMERA_INFO, TOPIC_KEYPOINTS, TOPIC_GT_JOINTS, TOPIC_GT_SMPL,
+                             "/tf_static"}
+    # /tf_static first, once, at the first frame's time, latched like a static broadcaster's.
+    [(tf_time, tf_message)] = messages["/tf_static"]
+    assert tf_time == messages[TOPIC_CAMERA_INFO][0][0]
+    assert [t.child_frame_id for t in tf_message.transforms] == ["camera_link", "camera_optical_frame"]
+    tf_channel = next(c for c in summary.channels.values() if c.topic == "/tf_static")
+    assert "durability: transient_local" in tf_channel.metadata["offered_qos_profiles"]
     types = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
     assert types[TOPIC_KEYPOINTS] == message_type_name(input_type)
     for channel in summary.channels.values():
@@ -166,45 +168,119 @@ def test_demo_bag_holds_the_demo():
     assert 0 < first_two < len(people) - 30 and min(people[first_two:]) >= 1
 
 
+# BODY_25 from a posed SMPL-format body, written out here rather than taken from the package's
+# keypoint maps: OpenPose's limb points are SMPL joints of the same name, its neck and mid-hip
+# the midpoints of the shoulders and of the hips, the face and foot points surface landmarks.
+SMPL_JOINTS = ("pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
+               "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck",
+               "left_collar", "right_collar", "head", "left_shoulder", "right_shoulder",
+               "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_hand", "right_hand")
+MIDPOINTS = {"neck": ("left_shoulder", "right_shoulder"), "mid_hip": ("left_hip", "right_hip")}
+
+
+def _body25_from_smplx(model, layer, smpl: np.ndarray) -> np.ndarray:
+    """(P,85) SMPL parameters -> (P,25,3) BODY_25 joints by smplx's own SMPL forward."""
+    import torch
+
+    from mfpm_ros.model.keypoints import LAYOUTS
+
+    p = torch.as_tensor(smpl, dtype=torch.float64)
+    with torch.no_grad():
+        out = layer(betas=p[:, :10], global_orient=p[:, 10:13], body_pose=p[:, 13:82],
+                    transl=p[:, 82:85])
+    joints, vertices = out.joints[:, :24].numpy(), out.vertices.numpy()
+    points = []
+    for name in LAYOUTS["body25"]:
+        if name in MIDPOINTS:
+            a, b = (SMPL_JOINTS.index(n) for n in MIDPOINTS[name])
+            points.append((joints[:, a] + joints[:, b]) / 2)
+        elif name in SMPL_JOINTS:
+            points.append(joints[:, SMPL_JOINTS.index(name)])
+        else:
+            ids, weights = model.landmarks[name]
+            points.append(np.einsum("pvc,v->pc", vertices[:, np.asarray(ids)], np.asarray(weights)))
+    return np.stack(points, axis=1)
+
+
+@pytest.fixture(scope="module")
+def smplx_open_model():
+    import torch
+
+    from mfpm_ros.model.body_model import load_body_model
+
+    model = load_body_model(dtype=torch.float64)
+    return model, model.smplx_layer()
+
+
+def _check_ground_truth(path: Path, input_type: str, model, layer) -> None:
+    """The bag's /ground_truth/joints are what its /ground_truth/smpl give under plain smplx,
+    and its /keypoints are those joints projected with its /camera_info (plus the detector-like
+    noise mfpm_make_bag adds: 5 px at 720 px, outliers, misses, left/right swaps)."""
+    from msg_adapters.inputs import to_frame
+    from mfpm_ros.model.keypoints import LAYOUTS
+
+    bag = open_bag(path)
+    truth = {m.log_time_ns: m.msg for m in bag.messages([TOPIC_GT_JOINTS])}
+    smpl = {m.log_time_ns: m.msg for m in bag.messages([TOPIC_GT_SMPL])}
+    camera = {m.log_time_ns: m.msg for m in bag.messages([TOPIC_CAMERA_INFO])}
+    assert set(truth) == set(smpl) == set(camera) and truth
+    times = sorted(truth)
+    params = [np.asarray(smpl[t].data, dtype=np.float64).reshape(-1, 85) for t in times]
+    recorded = np.concatenate([np.array([[q.position.x, q.position.y, q.position.z]
+                                         for q in truth[t].poses]).reshape(-1, 25, 3) for t in times])
+    # All people of all frames through smplx at once.
+    recomputed = _body25_from_smplx(model, layer, np.concatenate(params))
+    # The parameters travel as float32: their rounding moves a joint by micrometres.
+    np.testing.assert_allclose(recorded, recomputed, atol=2e-5)
+    first = dict(zip(times, np.cumsum([0] + [len(p) for p in params[:-1]])))
+    count = {t: len(p) for t, p in zip(times, params)}
+    errors, radial = [], []
+    for m in bag.messages([TOPIC_KEYPOINTS]):
+        t = m.log_time_ns
+        if not count[t]:
+            continue
+        people = recomputed[first[t]:first[t] + count[t]]
+        k = np.asarray(camera[t].k).reshape(3, 3)
+        frame = to_frame(input_type, m.msg, image_size=(camera[t].width, camera[t].height))
+        rows = [LAYOUTS["body25"].index(n) for n in LAYOUTS[frame.layout]]
+        projected = np.einsum("ij,pkj->pki", k, people[:, rows])
+        uv = projected[..., :2] / projected[..., 2:]
+        # Each detected person is one of the true people (yolo/hri may carry fewer people).
+        centre = k[:2, 2]
+        for person in frame.keypoints:
+            seen = person[:, 2] > 0
+            distance = [np.median(np.linalg.norm(person[seen, :2] - p[seen], axis=-1)) for p in uv]
+            errors.append(min(distance))
+            # How far from the principal point each keypoint is against where the camera puts
+            # it: a focal length that is not the keypoints' camera scales all of these alike.
+            true = uv[int(np.argmin(distance))]
+            far = seen & (np.linalg.norm(true - centre, axis=-1) > 60.0)
+            radial += list(np.linalg.norm(person[far, :2] - centre, axis=-1)
+                           / np.linalg.norm(true[far] - centre, axis=-1))
+    assert errors and radial
+    # Median over the people of their median keypoint-to-projection distance: measured 4.1-4.6
+    # px on these bags (Gaussian noise of 5 px at 720 px); a wrong camera, person order or
+    # joint map gives tens to hundreds.
+    assert np.median(errors) < 9.0, np.percentile(errors, [50, 90, 100])
+    # The keypoints' scale about the principal point against the projection's: measured within
+    # 0.5 % of 1 (the worst: 0.5 s of one person near the centre); a CameraInfo 5 % off the
+    # camera that made the keypoints gives 5 %, which the distances above hide in the noise.
+    assert abs(np.median(radial) - 1) < 0.01, np.median(radial)
+
+
 @pytest.mark.parametrize("input_type", ["float32_multiarray", "pose_array", "yolo",
                                         "hri_skeleton2d", "openpose_ros", "openpose_ros2"])
-def test_make_bag_messages_carry_the_synth_sequence(tmp_path, input_type):
-    """What the adapter reads back from each /keypoints message is the generator's frame."""
-    from msg_adapters.inputs import to_frame
-    from mfpm_ros.bags.make_bag import check_layout
-    from mfpm_ros.bench.synth import make_sequence
-
+def test_make_bag_ground_truth_recomputed_with_smplx(tmp_path, input_type, smplx_open_model):
     people = 1 if input_type == "hri_skeleton2d" else 2
     out = tmp_path / f"{input_type}.mcap"
-    start_ns = 1_000_000_000_123
     make_bag(str(out), sequence="Walking", people=people, seconds=0.5, input_type=input_type,
-             seed=3, start_ns=start_ns)
-    seq = make_sequence("Walking", people=people, seconds=0.5, layout=check_layout(input_type, None),
-                        seed=3, start_ns=start_ns)
-    bag = open_bag(out)
-    frames = {f.stamp_ns: f for f in seq.frames}
-    size = (seq.fit_camera.width, seq.fit_camera.height)
-    seen = 0
-    for m in bag.messages([TOPIC_KEYPOINTS]):
-        frame = frames[m.log_time_ns]
-        got = to_frame(input_type, m.msg, image_size=size)
-        assert got.stamp_ns in (None, m.log_time_ns)
-        want = frame.keypoints.copy()
-        if input_type == "yolo":
-            want[want[..., 2] < YOLO_KEYPOINT_THRESHOLD] = 0.0     # sparse above the threshold
-            assert got.track_ids == frame.track_ids
-        # float32 on the wire (Float32MultiArray, Skeleton2D's normalised coordinates).
-        assert np.allclose(got.keypoints, want, atol=2e-3, rtol=1e-6)
-        seen += 1
-    assert seen == len(seq.frames)
-    for m in bag.messages([TOPIC_GT_JOINTS]):
-        joints = np.array([[p.position.x, p.position.y, p.position.z] for p in m.msg.poses])
-        assert np.array_equal(joints.reshape(-1, 25, 3), frames[m.log_time_ns].joints3d)
-    for m in bag.messages([TOPIC_GT_SMPL]):
-        smpl = np.asarray(m.msg.data, dtype=np.float32).reshape(-1, 85)
-        assert np.array_equal(smpl, frames[m.log_time_ns].smpl.astype(np.float32))
-    for m in bag.messages([TOPIC_CAMERA_INFO]):
-        assert m.msg.k[0] == seq.fit_camera.fx and m.msg.width == seq.fit_camera.width
+             seed=3, start_ns=1_000_000_000_123)
+    _check_ground_truth(out, input_type, *smplx_open_model)
+
+
+def test_committed_bags_ground_truth_recomputed_with_smplx(committed, smplx_open_model):
+    path, input_type = committed
+    _check_ground_truth(path, input_type, *smplx_open_model)
 
 
 def test_make_bag_is_reproducible(tmp_path):
@@ -298,8 +374,9 @@ def _readme_commands() -> dict[str, list[str]]:
     return commands
 
 
-def _numbers(msg) -> np.ndarray:
-    """Every number in a decoded message, flattened (field order), for a tolerant comparison."""
+def _numbers(msg, texts: list | None = None) -> np.ndarray:
+    """Every number in a decoded message, flattened (field order), for a tolerant comparison;
+    its strings (frame ids, labels) go to `texts`, to be compared exactly."""
     values = []
 
     def walk(value):
@@ -314,6 +391,8 @@ def _numbers(msg) -> np.ndarray:
                 walk(item)
         elif isinstance(value, (int, float)) and not isinstance(value, bool):
             values.append(float(value))
+        elif isinstance(value, str) and texts is not None:
+            texts.append(value)
     walk(msg)
     return np.asarray(values)
 
@@ -336,6 +415,8 @@ def test_readme_commands_remake_the_committed_bags(tmp_path):
                {t: i.message_count for t, i in new.topics.items()}, name
         for a, b in zip(old.messages(), new.messages()):
             assert (a.topic, a.log_time_ns) == (b.topic, b.log_time_ns), name
-            x, y = _numbers(a.msg), _numbers(b.msg)
+            texts_a, texts_b = [], []
+            x, y = _numbers(a.msg, texts_a), _numbers(b.msg, texts_b)
+            assert x.size > 0 and texts_a == texts_b, f"{name} {a.topic} at {a.log_time_ns}"
             assert x.shape == y.shape and np.allclose(x, y, rtol=1e-6, atol=1e-4), \
                 f"{name} {a.topic} at {a.log_time_ns}: regenerate with bags/README.md's command"

@@ -28,6 +28,7 @@ LAYERS: dict[str, int] = {
     "mfpm_ros.bench": 4,
     "mfpm_ros.lifter.training": 4,   # its training data uses the benchmark's detector model
     "mfpm_ros.tools": 5,
+    "mfpm_ros.testing": 5,           # runs the node and the bag tools, scores with bags.evaluate
 }
 OURS = ("mfpm_ros", "msg_adapters")
 

@@ -1,11 +1,12 @@
 """mfpm_node over real DDS: the node runs as a separate process on the test's private domain and
 this process talks to it through topics and parameter services, as a detector and RViz would.
 
-Three node processes serve the whole module (the model loads once per process):
+Four node processes serve the whole module (the model loads once per process):
 - `/mfpm`        float32_multiarray input, drop_policy none, started with the shipped
                  config/mfpm.yaml (root namespace: the YAML's `mfpm:` key matches /mfpm only);
 - `/pose/mfpm`   pose_array input (stamped), drop_policy none;
-- `/latest/mfpm` pose_array input, drop_policy latest.
+- `/latest/mfpm` pose_array input, drop_policy latest;
+- `/sensor/mfpm` pose_array input, input_qos best_effort.
 The keypoints come from mfpm_ros.bench.synth (the benchmark's generator) without detector noise and
 with the true camera, so the 3D joints can be compared with the truth that generated them.
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,25 +22,31 @@ import yaml
 
 from mfpm_ros.bench.metrics import pa_mpjpe
 
-from node_helpers import (CAMERA_PARAMETERS, NodeUnderTest, all_finite, float32_message,
-                          started_nodes,
-                          joints_array, malformed_float32_messages, marker_ids,
-                          marker_namespaces, nan_float32_message, node_command,
-                          pose_array_message, sequence, stamp_ns)
-from ros_harness import REPO, RosProcess, TestNode, wait_until
+from mfpm_ros.ros.processes import node_command
+from mfpm_ros.testing import RosProcess, wait_until
+from node_helpers import (CAMERA_PARAMETERS, NodeHandle, all_finite, float32_message,
+                          joints_array, malformed_float32_messages, MARKER_ADD, marker_ids,
+                          marker_namespaces, nan_float32_message, pose_array_message, sequence,
+                          stamp_ns, started_nodes)
+
+REPO = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.timeout(900)
 
 # Exact keypoints and the true camera. From one view the body's size and its distance trade
 # off (a slightly smaller body slightly nearer projects the same), so the pose is compared after
 # similarity alignment (PA-MPJPE, what the paper reports) and the absolute position by the
-# pelvis depth. These bounds check the node's wiring (frames, layouts, person order, stamps),
-# not the optimiser's accuracy (test_fitting's business): measured through the node here
-# (2 cores, the fitter of 2026-12-13) Chatting seen from 20 degrees gives 32-39 mm and the
-# depth 7-9 % short; a wrong layout, a mirrored or flipped body costs 100+ mm, a wrong focal
-# length or frame tens of percent of depth. The PA bound is the replay tests' (test_replay.py).
-PA_MPJPE_TOLERANCE_MM = 80.0
-DEPTH_TOLERANCE = 0.15
+# pelvis depth, which the alignment does not see (a wrong focal length or frame moves it by tens
+# of percent). Bounds about twice the value measured through the same pipeline (the fitter of
+# 2026-12-16): Chatting seen from 20 degrees 35-38.5 mm and the pelvis 6.8-6.9 % short; two
+# people 27-35 mm.
+PA_MPJPE_TOLERANCE_MM = 75.0
+DEPTH_TOLERANCE = 0.14
+# make_bag's 0.5 s Chatting with detector-like noise, mean over the frames, measured: yolo
+# 38.9 mm, hri_skeleton2d 73.7 mm (COCO-18 without feet, normalised coordinates), openpose_ros
+# and openpose_ros2 20.5 mm.
+THIRD_PARTY_PA_BOUND_MM = {"yolo": 80.0, "hri_skeleton2d": 150.0, "openpose_ros": 45.0,
+                           "openpose_ros2": 45.0}
 START_NS = 1_000_000_000_000            # stamps of the synthetic frames (1000 s)
 
 
@@ -47,29 +55,26 @@ def _sequence_keypoints(seq, index: int) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def ros(ros_domain):
-    node = TestNode(ros_domain, name="mfpm_node_test")
-    yield node
-    node.close()
+def ros(ros_endpoint):
+    return ros_endpoint
 
 
 @pytest.fixture(scope="module")
-def nodes(ros, ros_domain):
+def nodes(ros_endpoint):
     """The three node processes, started together (their model loads overlap)."""
-    from geometry_msgs.msg import PoseArray
-    from std_msgs.msg import Float32MultiArray
-
     specs = {
-        "float": ("", Float32MultiArray, {"drop_policy": "none", "camera_frame": "cam_float"},
+        "float": ("", "float32_multiarray", {"drop_policy": "none", "camera_frame": "cam_float"},
                   ["--params-file", str(REPO / "config/mfpm.yaml")]),
-        "pose": ("/pose", PoseArray, {"input_type": "pose_array", "drop_policy": "none"}, []),
-        "latest": ("/latest", PoseArray, {"input_type": "pose_array", "drop_policy": "latest"}, []),
+        "pose": ("/pose", "pose_array", {"input_type": "pose_array", "drop_policy": "none"}, []),
+        "latest": ("/latest", "pose_array", {"input_type": "pose_array", "drop_policy": "latest"}, []),
+        "sensor": ("/sensor", "pose_array", {"input_type": "pose_array", "drop_policy": "none",
+                                             "input_qos": "best_effort"}, []),
     }
-    with started_nodes(ros, ros_domain, specs) as started:
+    with started_nodes(ros_endpoint, specs) as started:
         yield started
 
 
-def _fit_and_collect(node: NodeUnderTest, messages, *, gap_s: float = 0.0) -> list[tuple]:
+def _fit_and_collect(node: NodeHandle, messages, *, gap_s: float = 0.0) -> list[tuple]:
     """Publishes messages, waits for one output per message; (joints, smpl, markers) each."""
     node.clear()
     for msg in messages:
@@ -105,23 +110,24 @@ def test_launch_file_is_valid_python_with_the_launch_entry_point():
 
 
 def test_fast_dds_profile_only_when_the_user_has_none(monkeypatch):
+    import os
     import xml.etree.ElementTree as ElementTree
 
-    from mfpm_ros.ros import fast_dds as node_module
+    from mfpm_ros.ros import fast_dds
 
-    for name in node_module.DDS_SETTINGS + ("RMW_IMPLEMENTATION",):
+    for name in fast_dds.DDS_SETTINGS + ("RMW_IMPLEMENTATION",):
         monkeypatch.delenv(name, raising=False)
-    path = node_module.configure_fast_dds()
+    path = fast_dds.configure_fast_dds()
     try:
         assert path and ElementTree.parse(path).getroot().tag.endswith("profiles")
-        assert node_module.os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == path
+        assert os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == path
     finally:
-        node_module.os.unlink(path)
+        os.unlink(path)
     monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", "/users/own.xml")
-    assert node_module.configure_fast_dds() is None
+    assert fast_dds.configure_fast_dds() is None
     monkeypatch.delenv("FASTRTPS_DEFAULT_PROFILES_FILE")
     monkeypatch.setenv("RMW_IMPLEMENTATION", "rmw_cyclonedds_cpp")
-    assert node_module.configure_fast_dds() is None
+    assert fast_dds.configure_fast_dds() is None
 
 
 def test_params_file_loads(nodes):
@@ -142,6 +148,7 @@ def test_float32_input_gives_markers_joints_smpl_and_diagnostics(nodes):
     node = nodes["float"]
     seq = sequence()
     indices = [0, 1, 2, 3]
+    before = node.wait_diagnostics()
     sent_after_ns = time.time_ns()
     outputs = _fit_and_collect(node, [float32_message(_sequence_keypoints(seq, i)) for i in indices],
                                gap_s=0.05)
@@ -164,13 +171,16 @@ def test_float32_input_gives_markers_joints_smpl_and_diagnostics(nodes):
     # The mesh goes out at mesh_rate_hz (10 Hz of stamp time): frames 50 ms apart carry it in
     # at least one of the four; the first frame after a pause always does.
     assert "mesh" in marker_namespaces(outputs[0][2])
+    # A report taken after the last of these frames counts exactly these four more fits.
     last_ns = stamp_ns(outputs[-1][0].header)
-    values = node.wait_diagnostics(lambda v: int(v["frames_fitted"]) >= len(indices)
-                                   and int(v["people_fitted"]) >= len(indices),
-                                   what="diagnostics counting the fitted frames")
+    values = node.wait_diagnostics(
+        lambda v: int(v["frames_fitted"]) >= int(before["frames_fitted"]) + len(indices),
+        what="diagnostics counting the fitted frames")
+    assert stamp_ns(node.diagnostics[-1].header) > last_ns
+    assert int(values["frames_fitted"]) - int(before["frames_fitted"]) == len(indices)
+    assert int(values["people_fitted"]) - int(before["people_fitted"]) == len(indices)
     assert values["model"] == "open_body_neutral"
-    assert int(values["dropped"]) == 0
-    assert last_ns > 0
+    assert int(values["dropped"]) == int(before["dropped"])
 
 
 def test_pose_array_outputs_carry_the_input_stamp_and_frame(nodes):
@@ -199,7 +209,8 @@ def test_two_people_keep_two_stable_tracks(nodes):
     assert all(frame_ids == ids[0] for frame_ids in ids), ids
     for ns in ("skeleton",):
         assert all(marker_ids(markers, ns) == ids[0] for _, _, markers in outputs)
-    colours = {(m.color.r, m.color.g, m.color.b) for m in outputs[0][2].markers if m.ns == "joints"}
+    colours = {(m.color.r, m.color.g, m.color.b) for m in outputs[0][2].markers
+               if m.ns == "joints" and m.action == MARKER_ADD}
     assert len(colours) == 2
     for frame, (joints, smpl, _) in zip(frames, outputs):
         assert len(joints.poses) == 50 and len(smpl.data) == 170
@@ -261,6 +272,56 @@ def test_drop_policy_latest_stays_current_and_counts_drops(nodes):
 
 
 # ----------------------------------------------------------------------------------------------
+# Input QoS
+
+def test_best_effort_input_hears_a_sensor_data_publisher(nodes, ros):
+    """input_qos best_effort: the subscription is best effort in the DDS graph, a publisher with
+    sensor-data QoS (best effort, as camera drivers and detectors use) reaches it and every frame
+    is fitted; the default reliable subscription refuses that publisher as incompatible."""
+    from geometry_msgs.msg import PoseArray
+    from rclpy.event_handler import PublisherEventCallbacks
+    from rclpy.qos import ReliabilityPolicy, qos_profile_sensor_data
+
+    node, reliable = nodes["sensor"], nodes["pose"]
+
+    def reliability(handle) -> list:
+        return [info.qos_profile.reliability
+                for info in ros.node.get_subscriptions_info_by_topic(handle.input_topic)
+                if info.node_name == "mfpm"]
+    assert reliability(node) == [ReliabilityPolicy.BEST_EFFORT]
+    assert reliability(reliable) == [ReliabilityPolicy.RELIABLE]
+
+    publisher = ros.node.create_publisher(PoseArray, node.input_topic, qos_profile_sensor_data)
+    incompatible: list = []
+    refused = ros.node.create_publisher(
+        PoseArray, reliable.input_topic, qos_profile_sensor_data,
+        event_callbacks=PublisherEventCallbacks(incompatible_qos=incompatible.append))
+    try:
+        ros.wait_for_subscribers(publisher)
+        seq = sequence()
+        stamps = [START_NS + 30_000_000_000 + 33_333_333 * i for i in range(5)]
+        node.clear()
+        for i, stamp in enumerate(stamps):
+            msg = pose_array_message(_sequence_keypoints(seq, i), stamp, "cam")
+
+            def answered() -> bool:
+                # Best effort may lose a sample: send again until this stamp comes back.
+                if not any(stamp_ns(j.header) == stamp for j in node.joints):
+                    publisher.publish(msg)
+                    return False
+                return True
+            wait_until(answered, 60, f"the output of frame {i}", poll_s=0.5)
+        assert sorted({stamp_ns(j.header) for j in node.joints}) == stamps
+        assert all(len(j.poses) == 25 and all_finite(j) for j in node.joints)
+        # Discovery found the reliable node's subscription and refused the match.
+        wait_until(lambda: incompatible, 60, "the incompatible-QoS event")
+        assert refused.get_subscription_count() == 0
+    finally:
+        ros.node.destroy_publisher(publisher)
+        ros.node.destroy_publisher(refused)
+
+
+# ----------------------------------------------------------------------------------------------
 # Malformed input
 
 def test_malformed_messages_are_counted_warned_and_the_next_good_one_fitted(nodes):
@@ -296,7 +357,7 @@ def test_malformed_messages_are_counted_warned_and_the_next_good_one_fitted(node
     warnings = node.process.output()[len(log_before):].count("malformed keypoint message rejected")
     # Rate-limited: one warning per WARN_EVERY_S (2 s) at most, not one per message.
     assert 1 <= warnings <= 2 + elapsed_s / 2.0
-    node.process.assert_running()
+    node.process.check()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -361,10 +422,15 @@ def test_bad_parameter_values_at_start_are_refused_with_a_reason(ros_domain, tmp
         "unknown type": ({"input_type": "csv"}, 2, "input_type 'csv' is not one of"),
         "corrupt model": ({"model_path": str(corrupt)}, 1, str(corrupt)),
     }
+    cases["mesh alpha"] = ({"mesh_alpha": 0.0}, 2, "out of range")
     if not torch.cuda.is_available():
         cases["cuda"] = ({"device": "cuda"}, 2, "not available")
+    from mfpm_ros.ros.parameters import tf2_msgs_problem
+
+    if tf2_msgs_problem():       # the PyPI wheels: no tf2_msgs, the static TF cannot be sent
+        cases["camera tf"] = ({"publish_camera_tf": True}, 2, "needs the tf2_msgs message package")
     results = _start_and_wait_exit(ros_domain, {
-        key: node_command(f"/refused{i}", parameters) for i, (key, (parameters, _, _)) in enumerate(cases.items())})
+        key: node_command(parameters, namespace=f"/refused{i}") for i, (key, (parameters, _, _)) in enumerate(cases.items())})
     for key, (_, code, reason) in cases.items():
         returncode, output = results[key]
         assert returncode == code, (key, output)
@@ -401,9 +467,7 @@ def test_third_party_types_through_the_replay_pipeline(input_type, tmp_path):
         predicted = joints_array(joints)
         assert predicted.shape == (1, 25, 3)
         errors.append(pa_mpjpe(predicted[0], truth[stamp_ns(joints.header)][0]))
-    # make_bag's sequences carry detector-like noise: the mean over the frames, with
-    # test_replay's bound.
-    assert np.mean(errors) < PA_MPJPE_TOLERANCE_MM, errors
+    assert np.mean(errors) < THIRD_PARTY_PA_BOUND_MM[input_type], errors
 
 
 # ----------------------------------------------------------------------------------------------

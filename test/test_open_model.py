@@ -519,10 +519,23 @@ def test_landmarks_on_rest_model(arrays):
     assert abs(lm["right_big_toe"][0]) < abs(lm["right_small_toe"][0])
 
 
-def test_eye_landmarks_reproduce_anny_coco_regressor(rebuilt):
-    """Anny's COCO eye keypoints are mostly weighted on the (removed) eyeballs; their remap
-    onto the eyelids reproduces them across shapes of all ages (measured rms: eyes 0.49 mm,
-    nose 1.09 mm)."""
-    _, details = rebuilt
+def test_face_landmarks_follow_anny_coco_keypoints_when_posed(posed_pair, arrays):
+    """Anny's own COCO keypoint regressor (its data file, over all its vertices, eyeballs
+    included) applied to Anny's own posed mesh (its skinning) against the open model's nose, eye
+    and ear landmarks on the open model's posed mesh (smplx), for 20 random adult shapes in 20
+    random poses: the landmarks are where Anny puts those keypoints, not just where the builder
+    says its fit put them."""
+    from anny.paths import get_anny_root_dir
+
+    coco = torch.load(get_anny_root_dir() / "data/keypoints/coco.pth", weights_only=True)
+    anny_vertices = posed_pair["anny_vertices"].numpy()
+    ours = [landmark_points(arrays, v) for v in posed_pair["smpl_vertices"].numpy()]
+    errors = {}
     for name in ("nose", "left_eye", "right_eye", "left_ear", "right_ear"):
-        assert details["landmark_rms"][name] < 0.002, (name, details["landmark_rms"][name])
+        w = coco[name].double().numpy()
+        theirs = np.einsum("v,bvi->bi", w / w.sum(), anny_vertices)
+        errors[name] = np.linalg.norm(theirs - np.stack([o[name] for o in ours]), axis=-1)
+    # Measured (mean / max over the 20): nose 1.11 / 1.21 mm, eyes 0.33 / 0.66 mm, ears 0.64 /
+    # 0.74 mm; bounds about twice the worst.
+    assert max(e.mean() for e in errors.values()) < 0.0023, {k: e.mean() for k, e in errors.items()}
+    assert max(e.max() for e in errors.values()) < 0.0025, {k: e.max() for k, e in errors.items()}
