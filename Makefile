@@ -30,12 +30,15 @@ open-model: venv
 	ANNY_CACHE_DIR=$${ANNY_CACHE_DIR:-$(CURDIR)/.cache/anny} $(PY) -m mfpm_ros.model.open_model_build -o mfpm_ros/data/open_body_neutral.npz
 
 # The learned initial pose (mfpm_ros/lifter), trained on the CPU from the retargeted CMU corpus's
-# train subjects (out/mocap/cmu_retargeted.npz, see pose-prior): fixed seeds, one trainer thread
-# and one data process, about an hour on 2 idle cores. Prints the loss curve, draws
-# docs/lifter/training.png, writes mfpm_ros/data/open_lifter.npz.
-LIFTER_STEPS ?= 10000
+# train subjects (out/mocap/cmu_retargeted.npz, see pose-prior): fixed seeds, one thread, the
+# batches made in the trainer's own process (--workers 0; the batches are the same with data
+# processes, each batch is seeded by its number). The shipped weights are these 5000 steps
+# (about an hour on one shared core); LIFTER_STEPS=10000 is the longer run the schedule was
+# designed for. Prints the loss curve, draws docs/lifter/training.png, writes
+# mfpm_ros/data/open_lifter.npz.
+LIFTER_STEPS ?= 5000
 lifter: venv out/mocap/cmu_retargeted.npz
-	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.lifter.training.train --data mocap --corpus out/mocap/cmu_retargeted.npz --steps $(LIFTER_STEPS) --out mfpm_ros/data/open_lifter.npz --png docs/lifter/training.png
+	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.lifter.training.train --data mocap --corpus out/mocap/cmu_retargeted.npz --steps $(LIFTER_STEPS) --eval-every 250 --workers 0 --out mfpm_ros/data/open_lifter.npz --png docs/lifter/training.png
 
 # real-motion needs the retargeted CMU corpus that `make pose-prior` writes
 bench: venv out/mocap/cmu_retargeted.npz
