@@ -205,6 +205,9 @@ def pose_prior_path(pose_prior: str, gmm_path: str | Path | None = None) -> Path
 
 
 def _read_gmm_npz(path: Path) -> dict:
+    import zipfile
+    if not zipfile.is_zipfile(path):
+        raise ModelFileError(f"{path}: not a readable .npz file (not a zip archive)")
     try:
         with np.load(path, allow_pickle=False) as data:
             return {k: data[k] for k in data.files}
