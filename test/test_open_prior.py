@@ -90,11 +90,11 @@ def test_bad_prior_files_name_the_file(tmp_path):
         Pr.load_gmm(tmp_path / "absent.npz")
 
 
-def _depth_case_keypoints(model):
+def _depth_case_keypoints(model, yaw_deg: float = 0.0):
     """A noise-free frame of held-out test subject 02 (CMU 02_02, frame 57: walking, the right
     hip flexed about 30 degrees, the left forearm pointing forward), retargeted onto the body
-    model and seen from the front: body25 keypoints (25,3) px, the true joints (25,3) in the
-    camera frame, the camera."""
+    model and seen from 4 m in front, the person turned by ``yaw_deg`` about the vertical:
+    body25 keypoints (25,3) px, the true joints (25,3) in the camera frame, the camera."""
     import dataclasses
 
     from mfpm_ros.fitting import Camera
@@ -128,7 +128,9 @@ def _depth_case_keypoints(model):
     z = -f / np.linalg.norm(f)                           # optical axis: towards the person
     x = np.cross(z, [0.0, 1.0, 0.0])                     # image right
     R = np.stack([x, np.cross(z, x), z])                 # rows: x right, y down, z forward
-    cam_pts = (world - world[8]) @ R.T + np.array([0.0, 0.0, 4.0])
+    a = np.radians(yaw_deg)
+    turn = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    cam_pts = (world - world[8]) @ R.T @ turn.T + np.array([0.0, 0.0, 4.0])
     camera = Camera.from_image(1280, 720, 900.0)
     uv = np.stack([900.0 * cam_pts[:, 0] / cam_pts[:, 2] + 640.0,
                    900.0 * cam_pts[:, 1] / cam_pts[:, 2] + 360.0], 1)
@@ -137,15 +139,17 @@ def _depth_case_keypoints(model):
 
 @pytest.mark.shared_data("cmu/02_02.bvh.xz")
 def test_depth_ambiguity_resolved_by_the_open_prior_not_by_ranges():
-    """Noise-free, seen from the front, a forward-flexed hip and a forearm pointing at the
-    camera project almost like a straight leg and a forearm bent back: only a prior that knows
-    how people move puts them on the right side in depth."""
+    """Noise-free, seen from 35 degrees off the front, a forward-flexed hip and a forearm
+    pointing at the camera project almost like a straight leg and a forearm bent back: the
+    ranges prior bends the forearm back (measured: the wrist 11 cm behind the elbow; at 20 and
+    50 degrees 16 and 8 cm), the open prior puts both limbs on the right side (knee 16 cm,
+    wrist 19 cm in front)."""
     from mfpm_ros.fitting import FitConfig, Fitter
     from mfpm_ros.model.body_model import load_body_model
     model = load_body_model(dtype=torch.float64)
-    keypoints, truth, camera = _depth_case_keypoints(model)
+    keypoints, truth, camera = _depth_case_keypoints(model, yaw_deg=-35.0)
     R_HIP, R_KNEE, L_ELBOW, L_WRIST = 9, 10, 6, 7
-    # the truth: the knee 15+ cm nearer the camera than the hip, the wrist than the elbow
+    # the truth: the knee and the wrist 15+ cm nearer the camera than the hip and the elbow
     assert truth[R_HIP, 2] - truth[R_KNEE, 2] > 0.15
     assert truth[L_ELBOW, 2] - truth[L_WRIST, 2] > 0.15
 
@@ -157,5 +161,5 @@ def test_depth_ambiguity_resolved_by_the_open_prior_not_by_ranges():
 
     knee, wrist = depth_gaps("open")
     assert knee > 0.05 and wrist > 0.05, (knee, wrist)
-    knee_r, wrist_r = depth_gaps("ranges")
-    assert knee_r < 0.05 or wrist_r < 0.05, (knee_r, wrist_r)
+    _, wrist_r = depth_gaps("ranges")
+    assert wrist_r < 0.0, wrist_r                  # the forearm bent backwards
