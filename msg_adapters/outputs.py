@@ -27,7 +27,6 @@ import colorsys
 import math
 import numbers
 import operator
-import struct
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -36,6 +35,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseArray, Quaternion
 from std_msgs.msg import ColorRGBA, Float32MultiArray, Header, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
+
+from msg_adapters.cdr import CdrWriter
 
 JOINT_COUNT = 25  # BODY_25
 
@@ -58,7 +59,9 @@ SMPL_PARAM_COUNT = sum(count for _, count in SMPL_PARAMS)  # 85
 NS_JOINTS, NS_SKELETON, NS_MESH = "joints", "skeleton", "mesh"
 JOINT_DIAMETER_M = 0.05   # sphere size: visible at room scale, smaller than a limb
 BONE_WIDTH_M = 0.02
-MESH_ALPHA = 0.7          # see-through enough to show the joints and bones inside
+# Opaque by default: a translucent mesh makes Foxglove turn depth writes off for it, and its
+# triangles then sort wrongly against each other.
+MESH_ALPHA = 1.0
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
 
@@ -168,11 +171,21 @@ class _MarkerSpec:
         self.scale, self.colour, self.points, self.mesh = scale, colour, points, mesh
 
 
-def _marker_specs(results, faces, with_mesh: bool) -> list[_MarkerSpec]:
+def _marker_specs(results, faces, with_mesh: bool, mesh_alpha: float = MESH_ALPHA,
+                  shown: set | None = None, drop_mesh: bool = False) -> list[_MarkerSpec]:
+    """The markers of one frame. `shown`, when given, is the set of (ns, id) the previous
+    arrays left on screen: a DELETE goes out for each one this frame no longer has (a track
+    that ended, a person not fitted), the set is updated in place. A mesh is not sent on every
+    frame, so a shown mesh of a person still present stays unless `drop_mesh`."""
     people = publishable(results)
     if not people:
+        if shown is not None:
+            shown.clear()
         return [_MarkerSpec("", 0, Marker.ARROW, Marker.DELETEALL, (0.0, 0.0, 0.0),
                             (0.0, 0.0, 0.0, 0.0), points=np.zeros((0, 3)))]
+    alpha = float(mesh_alpha)
+    if not 0.0 < alpha <= 1.0:
+        raise ValueError(f"mesh_alpha must be in (0, 1], got {mesh_alpha!r}")
     if with_mesh and faces is not None:
         faces = np.asarray(faces)
         if faces.ndim != 2 or faces.shape[1] != 3 or faces.dtype.kind not in "iu":
@@ -193,9 +206,20 @@ def _marker_specs(results, faces, with_mesh: bool) -> list[_MarkerSpec]:
             if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
                 raise ValueError(f"faces index outside the {len(vertices)} vertices")
             specs.append(_MarkerSpec(NS_MESH, ident, Marker.TRIANGLE_LIST, Marker.ADD,
-                                     (1.0, 1.0, 1.0), (r, g, b, _float32(MESH_ALPHA)),
+                                     (1.0, 1.0, 1.0), (r, g, b, _float32(alpha)),
                                      mesh=(vertices, faces)))
-    return specs
+    if shown is None:
+        return specs
+    present = {spec.marker_id for spec in specs}
+    now = {(spec.ns, spec.marker_id) for spec in specs}
+    if not drop_mesh:
+        now |= {(ns, ident) for ns, ident in shown if ns == NS_MESH and ident in present}
+    deletes = [_MarkerSpec(ns, ident, Marker.ARROW, Marker.DELETE, (0.0, 0.0, 0.0),
+                           (0.0, 0.0, 0.0, 0.0), points=np.zeros((0, 3)))
+               for ns, ident in sorted(shown - now)]
+    shown.clear()
+    shown.update(now)
+    return deletes + specs
 
 
 # geometry_msgs/Point objects are the cost of a mesh marker (3 per triangle). Creating them with
@@ -239,7 +263,9 @@ def _spec_points(spec: _MarkerSpec) -> list:
 
 
 def build_markers(results, stamp_ns: int, frame_id: str, faces, lifetime_s: float,
-                  with_mesh: bool, mesh_lifetime_s: float | None = None) -> MarkerArray:
+                  with_mesh: bool, mesh_lifetime_s: float | None = None, *,
+                  mesh_alpha: float = MESH_ALPHA, shown: set | None = None,
+                  drop_mesh: bool = False) -> MarkerArray:
     """visualization_msgs/MarkerArray for RViz / Foxglove.
 
     Per published person (see `publishable`), in the input's header: `joints` SPHERE_LIST of the
@@ -248,14 +274,17 @@ def build_markers(results, stamp_ns: int, frame_id: str, faces, lifetime_s: floa
     marker id is the track's (`marker_id`), the colour the track's (`track_colour`), and every
     marker has `lifetime` lifetime_s (0 = forever) so a person who left disappears; the mesh,
     sent less often than the joints, may live longer (mesh_lifetime_s, default lifetime_s) so
-    it does not flicker between mesh frames. With nobody
-    to publish the array holds one DELETEALL marker (empty namespace: every namespace).
+    it does not flicker between mesh frames; its alpha is mesh_alpha (default opaque). With
+    nobody to publish the array holds one DELETEALL marker (empty namespace: every namespace).
+    With `shown` (the caller's set of markers on screen, see _marker_specs) the array also
+    DELETEs, explicitly and at once, every marker of a person who is no longer published, so
+    nobody lingers for the rest of a lifetime.
     """
     sec, nanosec = _stamp(stamp_ns)
     lifetimes = _lifetimes(lifetime_s, mesh_lifetime_s)
     frame_id = str(frame_id)
     markers = []
-    for spec in _marker_specs(results, faces, with_mesh):
+    for spec in _marker_specs(results, faces, with_mesh, mesh_alpha, shown, drop_mesh):
         marker = Marker()
         marker.header.stamp.sec, marker.header.stamp.nanosec = sec, nanosec
         marker.header.frame_id = frame_id
@@ -265,58 +294,12 @@ def build_markers(results, stamp_ns: int, frame_id: str, faces, lifetime_s: floa
         marker.scale.x, marker.scale.y, marker.scale.z = (float(v) for v in spec.scale)
         marker.color = ColorRGBA(r=float(spec.colour[0]), g=float(spec.colour[1]),
                                  b=float(spec.colour[2]), a=float(spec.colour[3]))
-        if spec.action != Marker.DELETEALL:
+        if spec.action == Marker.ADD:
             life_sec, life_nanosec = lifetimes[spec.ns == NS_MESH]
             marker.lifetime = Duration(sec=life_sec, nanosec=life_nanosec)
         marker.points = _spec_points(spec)
         markers.append(marker)
     return MarkerArray(markers=markers)
-
-
-class _CdrWriter:
-    """Plain little-endian CDR as rmw_fastrtps / rclpy.serialization write it: a 4-byte
-    encapsulation header, then each primitive aligned to its own size, counted from the end of
-    that header."""
-
-    def __init__(self):
-        self._chunks = [b"\x00\x01\x00\x00"]
-        self._size = 0
-
-    def _add(self, data: bytes, alignment: int) -> None:
-        pad = -self._size % alignment
-        if pad:
-            self._chunks.append(b"\x00" * pad)
-        self._chunks.append(data)
-        self._size += pad + len(data)
-
-    def int32(self, value: int) -> None:
-        self._add(struct.pack("<i", value), 4)
-
-    def uint32(self, value: int) -> None:
-        self._add(struct.pack("<I", value), 4)
-
-    def boolean(self, value: bool) -> None:
-        self._add(b"\x01" if value else b"\x00", 1)
-
-    def float32s(self, values) -> None:
-        self._add(struct.pack(f"<{len(values)}f", *values), 4)
-
-    def float64s(self, values) -> None:
-        self._add(struct.pack(f"<{len(values)}d", *values), 8)
-
-    def string(self, text: str) -> None:
-        data = text.encode("utf-8")
-        self.uint32(len(data) + 1)
-        self._add(data + b"\x00", 1)
-
-    def point_sequence(self, points: np.ndarray) -> None:
-        """geometry_msgs/Point[] from (N, 3) float64: a count, then 3N doubles."""
-        self.uint32(len(points))
-        if len(points):
-            self._add(np.ascontiguousarray(points, dtype="<f8").tobytes(), 8)
-
-    def getvalue(self) -> bytes:
-        return b"".join(self._chunks)
 
 
 # The Marker fields, in order, that build_markers_cdr encodes (visualization_msgs in Jazzy).
@@ -327,7 +310,9 @@ _MARKER_FIELDS = ("header", "ns", "id", "type", "action", "pose", "scale", "colo
 
 
 def build_markers_cdr(results, stamp_ns: int, frame_id: str, faces, lifetime_s: float,
-                      with_mesh: bool, mesh_lifetime_s: float | None = None) -> bytes:
+                      with_mesh: bool, mesh_lifetime_s: float | None = None, *,
+                      mesh_alpha: float = MESH_ALPHA, shown: set | None = None,
+                      drop_mesh: bool = False) -> bytes:
     """The same MarkerArray as build_markers, serialised to CDR without creating any Point
     object, for Publisher.publish(bytes) and for MCAP writers. rclpy deserialises it to a
     message equal to build_markers'; the bytes equal rclpy.serialization.serialize_message's
@@ -340,8 +325,8 @@ def build_markers_cdr(results, stamp_ns: int, frame_id: str, faces, lifetime_s: 
     sec, nanosec = _stamp(stamp_ns)
     lifetimes = _lifetimes(lifetime_s, mesh_lifetime_s)
     frame_id = str(frame_id)
-    specs = _marker_specs(results, faces, with_mesh)
-    cdr = _CdrWriter()
+    specs = _marker_specs(results, faces, with_mesh, mesh_alpha, shown, drop_mesh)
+    cdr = CdrWriter()
     cdr.uint32(len(specs))
     for spec in specs:
         cdr.int32(sec)
@@ -354,7 +339,7 @@ def build_markers_cdr(results, stamp_ns: int, frame_id: str, faces, lifetime_s: 
         cdr.float64s((0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0))      # pose: origin, identity
         cdr.float64s(tuple(float(v) for v in spec.scale))
         cdr.float32s(tuple(float(v) for v in spec.colour))
-        if spec.action != Marker.DELETEALL:
+        if spec.action == Marker.ADD:
             life_sec, life_nanosec = lifetimes[spec.ns == NS_MESH]
             cdr.int32(life_sec)
             cdr.uint32(life_nanosec)

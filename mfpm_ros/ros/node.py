@@ -44,6 +44,7 @@ from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Float32MultiArray
 from visualization_msgs.msg import MarkerArray
 
+from msg_adapters.cdr import serialize_message
 from msg_adapters.inputs import AdapterError, message_class
 from mfpm_ros.model.safe_pickle import ModelFileError
 from mfpm_ros.ros.fast_dds import configure_fast_dds
@@ -121,9 +122,32 @@ class MfpmNode(Node):
         self.create_subscription(CameraInfo, "camera_info", self._on_camera_info,
                                  qos_profile_sensor_data)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._on_diagnostics_timer)
+        if self.get_parameter("publish_camera_tf").value:
+            self._publish_camera_tf(settings.camera_frame)
 
         self._worker = threading.Thread(target=self._work, name="mfpm_worker", daemon=True)
         self._worker.start()
+
+    def _publish_camera_tf(self, optical_frame: str) -> None:
+        """The bags' static transforms, for the headerless input's frame: latched, so a viewer
+        started later still gets them (tf2_ros's static broadcaster QoS)."""
+        import math
+
+        from rclpy.qos import DurabilityPolicy
+        from tf2_msgs.msg import TFMessage   # importable: checked when the parameter was set
+
+        from msg_adapters.frames import TF_STATIC_TOPIC, camera_transforms, tf_message_cdr
+
+        height = self.get_parameter("camera_height_m").value
+        transforms = camera_transforms(
+            optical_frame, self.get_clock().now().nanoseconds, height_m=height if height > 0 else None,
+            pitch_rad=math.radians(self.get_parameter("camera_pitch_deg").value))
+        qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                         reliability=ReliabilityPolicy.RELIABLE)
+        self._tf_static_pub = self.create_publisher(TFMessage, TF_STATIC_TOPIC, qos)
+        self._tf_static_pub.publish(tf_message_cdr(transforms))
+        self.get_logger().info("published /tf_static: " + ", ".join(
+            f"{t.header.frame_id} -> {t.child_frame_id}" for t in transforms))
 
     # -- parameters (executor thread) ----------------------------------------------------------
 
@@ -235,8 +259,8 @@ class MfpmNode(Node):
         if dropped:
             self.pipeline.count_dropped(dropped)
         if diagnostics_due:
-            self._diagnostics_pub.publish(
-                self.pipeline.diagnostics(self.get_clock().now().nanoseconds))
+            self._diagnostics_pub.publish(serialize_message(
+                self.pipeline.diagnostics(self.get_clock().now().nanoseconds)))
 
     def _apply_settings(self, settings: PipelineSettings) -> None:
         previous = self.pipeline.settings
@@ -276,8 +300,10 @@ class MfpmNode(Node):
                     throttle_duration_sec=WARN_EVERY_S)
             return
         # Joints first: they are what planners wait for; the markers (maybe a mesh) are bigger.
-        self._joints_pub.publish(output.joints)
-        self._smpl_pub.publish(output.smpl)
+        # Published as CDR bytes with zeroed padding (rclpy would leave it uninitialised), so a
+        # recording of the node is as reproducible as mfpm_replay's output.
+        self._joints_pub.publish(serialize_message(output.joints))
+        self._smpl_pub.publish(serialize_message(output.smpl))
         self._markers_pub.publish(output.markers)
 
     # -- shutdown ------------------------------------------------------------------------------
