@@ -16,7 +16,8 @@ dimensions.
 
 File layout (``allow_pickle=False``): ``means (K,69)``, ``covars (K,69,69)``, ``weights (K,)``
 (gmm_08.pkl's names), ``version``, ``covariance_type``, ``train_clips``, ``frames``,
-``mirrored``, ``hand_sd_rad``, ``reg_covar``, ``source``, ``train_loglik`` /
+``mirrored``, ``hand_sd_rad``, ``reg_covar``, ``wide_joints`` / ``wide_sd_rad`` (joints left
+out of the mixture, if any), ``source``, ``train_loglik`` /
 ``test_loglik`` (mean per-frame log-likelihood of the train / held-out test frames).
 """
 from __future__ import annotations
@@ -66,20 +67,35 @@ def training_poses(corpus: dict, split: str = "train", stride: int = 3,
     return corpus["body_pose"][rows].astype(np.float64), [names[i] for i in chosen]
 
 
+def _dims_of(joints) -> np.ndarray:
+    """body_pose indices (of the 63 body dimensions) of the named joints; a name without a
+    side ('wrist') means both."""
+    out = []
+    for j, name in enumerate(SMPL_JOINT_NAMES[1:22]):
+        if name in joints or name.split("_", 1)[-1] in joints:
+            out += [3 * j, 3 * j + 1, 3 * j + 2]
+    return np.asarray(out, dtype=np.int64)
+
+
 def fit_prior(poses: np.ndarray, n_components: int = 8, covariance_type: str = "full",
               seed: int = 0, hand_sd_rad: float = 0.2, reg_covar: float = 1e-3,
-              mirror: bool = True) -> dict[str, np.ndarray]:
+              mirror: bool = True, wide_joints=(), wide_sd_rad: float = 0.5
+              ) -> dict[str, np.ndarray]:
     """Fit the mixture to ``poses (N,69)`` (mirrored copies added when ``mirror``); returns
     the arrays of the prior file (module docstring) without the bookkeeping entries.
 
-    ``reg_covar`` (rad^2) is added to every variance [ours: a floor of 0.03 rad sd, so no
-    component becomes a needle around a joint that the retargeting held near rest]."""
+    ``reg_covar`` (rad^2) is added to every variance, inside EM (scikit-learn's
+    ``reg_covar``): the floor of every direction's variance.
+    ``wide_joints``: joints left out of the mixture (names, 'wrist' = both wrists): in every
+    component an independent Gaussian of ``wide_sd_rad`` about the data's mean, like the hands."""
     from sklearn.mixture import GaussianMixture
     data = np.concatenate([poses, mirror_body_pose(poses)]) if mirror else poses
+    wide = _dims_of(wide_joints)
+    body = np.setdiff1d(np.arange(BODY_DIMS), wide)
     gmm = GaussianMixture(n_components=n_components, covariance_type=covariance_type,
                           reg_covar=reg_covar, max_iter=500, tol=1e-4, n_init=1,
                           init_params="kmeans", random_state=seed)
-    gmm.fit(data[:, :BODY_DIMS])
+    gmm.fit(data[:, body])
     K = n_components
     if covariance_type == "full":
         body_cov = gmm.covariances_
@@ -88,9 +104,11 @@ def fit_prior(poses: np.ndarray, n_components: int = 8, covariance_type: str = "
     else:
         raise ValueError(f"covariance_type must be 'full' or 'diag', not {covariance_type!r}")
     means = np.zeros((K, 69))
-    means[:, :BODY_DIMS] = gmm.means_
+    means[:, body] = gmm.means_
+    means[:, wide] = data[:, wide].mean(0)
     covars = np.zeros((K, 69, 69))
-    covars[:, :BODY_DIMS, :BODY_DIMS] = body_cov
+    covars[np.ix_(range(K), body, body)] = body_cov
+    covars[:, wide, wide] = wide_sd_rad ** 2
     covars[:, BODY_DIMS:, BODY_DIMS:] = np.eye(69 - BODY_DIMS) * hand_sd_rad ** 2
     if mirror:
         means, covars, weights = _symmetrise(means, covars, gmm.weights_)
@@ -98,7 +116,9 @@ def fit_prior(poses: np.ndarray, n_components: int = 8, covariance_type: str = "
         weights = gmm.weights_
     return {"means": means, "covars": covars, "weights": weights / weights.sum(),
             "covariance_type": np.str_(covariance_type), "hand_sd_rad": np.float64(hand_sd_rad),
-            "reg_covar": np.float64(reg_covar), "mirrored": np.bool_(mirror)}
+            "reg_covar": np.float64(reg_covar), "mirrored": np.bool_(mirror),
+            "wide_joints": np.array(sorted(wide_joints), dtype=np.str_),
+            "wide_sd_rad": np.float64(wide_sd_rad)}
 
 
 def _mirror_matrix() -> np.ndarray:
@@ -164,15 +184,17 @@ def save_prior(path, arrays: dict) -> Path:
 
 
 def build_prior(corpus: dict, out_path, *, n_components: int = 8, covariance_type: str = "full",
-                clip_fraction: float = 1.0, stride: int = 3, seed: int = 0) -> dict:
+                clip_fraction: float = 1.0, stride: int = 3, seed: int = 0, **fit_options
+                ) -> dict:
     """Fit the prior on the corpus's train clips (``clip_fraction`` < 1: every
-    round(1/fraction)-th train clip, for the data-amount comparison) and write it."""
+    round(1/fraction)-th train clip, for the data-amount comparison) and write it.
+    ``fit_options``: :func:`fit_prior`'s (``reg_covar``, ``wide_joints``, ...)."""
     _, train = training_poses(corpus, "train", stride)
     if clip_fraction < 1.0:
         train = train[::max(1, int(round(1.0 / clip_fraction)))]
     poses, train = training_poses(corpus, stride=stride, clips=train)
     test_poses, _ = training_poses(corpus, "test", stride)
-    arrays = fit_prior(poses, n_components, covariance_type, seed)
+    arrays = fit_prior(poses, n_components, covariance_type, seed, **fit_options)
     arrays.update({
         "version": np.int64(PRIOR_VERSION), "train_clips": np.array(train),
         "frames": np.int64(len(poses)), "source": np.str_(SOURCE),
