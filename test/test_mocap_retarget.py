@@ -14,6 +14,7 @@ from mfpm_ros.mocap.retarget import (RetargetConfig, clip_targets, initial_pose,
 from mfpm_ros.mocap.skeletons import release_for
 from mfpm_ros.model.body_model import load_body_model
 from mfpm_ros.model.forward import KeypointForward
+from mfpm_ros.model.skeleton import SMPL_JOINT_NAMES
 from shared_data import shared_path
 
 
@@ -49,9 +50,14 @@ def test_short_real_clip_retargets_below_bound(model, name, mean_mm, p95_mm):
     # one shape per clip, a plausible body: the mocap subject's height, within the model's
     # shape space
     assert np.abs(result.betas).max() < 5.0
-    # the hands (no finger capture) stay at rest; every other joint moved
+    # the hands (no finger capture) stay at rest; every other joint moved, except a leaf joint
+    # the rig has no segment for (the Daz release has no toes: its feet stay at rest)
     assert np.allclose(result.body_pose[:, 63:], 0.0)
-    assert np.abs(result.body_pose[:, :63]).max(0).min() > 0.0
+    moved = np.abs(result.body_pose[:, :63]).max(0).reshape(21, 3).max(1) > 0.0
+    seen = {t.smpl for t in release.targets}
+    unseen_leaves = {n for n in ("left_foot", "right_foot", "head") if n not in seen}
+    for j, joint in enumerate(SMPL_JOINT_NAMES[1:22]):
+        assert moved[j] == (joint not in unseen_leaves), (joint, moved[j])
 
 
 def test_activity_groups_and_split():
