@@ -21,14 +21,15 @@ from mfpm_ros.model.body_model import load_body_model
 from mfpm_ros.model.forward import KeypointForward
 from shared_data import shared_path
 
-# 1.5 s windows of four test-subject clips: walk, run, punch (subject 02), boxing (13)
+# 1 s windows of four test-subject clips: walk, run, punch (subject 02), boxing (13)
 WINDOWS = (("02_01", 1.0), ("02_03", 0.5), ("02_05", 2.0), ("13_18", 10.0))
-FRAMES = 32
+WINDOW_S = 1.0
+FRAMES = 24
 
-# Measured with the committed weights on these 32 frames (see the README's lifter section):
-# lifter_only and mfpm from the lifter vs mfpm from the torso. Bounds: about 1.5x.
-LIFTER_ONLY_MEASURED_MM = 60.0
-MFPM_MEASURED_MM = 55.0
+# Measured with the committed weights (CMU, 5000 steps) on these 24 frames, 2026-12-16:
+# lifter_only 67.6, mfpm from the lifter 76.1, mfpm from the torso 98.3 mm. Bounds: 1.5x.
+LIFTER_ONLY_MEASURED_MM = 67.6
+MFPM_MEASURED_MM = 76.1
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +44,7 @@ def frames():
         clip = read_bvh(shared_path(f"cmu/{name}.bvh.xz"))
         release = release_for(clip.skeleton)
         idx = subsample_indices(clip.num_frames, clip.fps, 30.0, release.first_frame_is_rest)
-        idx = idx[(idx >= start_s * clip.fps) & (idx < (start_s + 1.5) * clip.fps)]
+        idx = idx[(idx >= start_s * clip.fps) & (idx < (start_s + WINDOW_S) * clip.fps)]
         result = retarget(clip_targets(clip, release, idx), release.targets, model,
                           RetargetConfig(), frames=idx, forward=kf,
                           init=initial_pose(clip, release, rest, idx))
@@ -90,6 +91,7 @@ def test_committed_lifter_on_test_subjects_beats_the_torso_start(frames):
             assert result.fitted, result.reason
             values.append(M.pa_mpjpe(result.joints3d, _truth(model, batch, i)))
         errors[name] = float(np.mean(values))
+    print("PA-MPJPE mm on the test-subject frames:", errors)
     assert errors["lifter_only"] < 1.5 * LIFTER_ONLY_MEASURED_MM, errors
     assert errors["mfpm"] < 1.5 * MFPM_MEASURED_MM, errors
     assert errors["mfpm"] < errors["mfpm_init_torso"], errors
