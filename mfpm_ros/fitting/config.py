@@ -104,9 +104,14 @@ class FitConfig:
     # [SMPLify] fit_3d.py: opt_weights = zip([4.04e2, 4.04e2, 57.4, 4.78], [1e2, 5e1, 1e1, .5e1]);
     # used with the ranges prior and with a user's gmm_08.pkl
     pose_prior_weights: tuple[float, ...] = (404.0, 404.0, 57.4, 4.78)
-    # the same annealing steps with the shipped open prior (pose_prior='open'); None = SMPLify's
-    # pose_prior_weights. See for_prior.
-    open_prior_weights: tuple[float, ...] | None = None
+    # the same annealing steps with the shipped open prior (pose_prior='open'; None = SMPLify's
+    # pose_prior_weights; see for_prior). [measured: 0.3 x SMPLify's. The open mixture is much
+    # tighter than the ranges prior around the poses it has seen, so SMPLify's weights hold the
+    # body near those poses against the data. Benchmark, mfpm, 8 frames per group/action, PA-MPJPE
+    # mm real-motion / same-model / mismatch: x1 82.0 / 87.4 / 93.6 (flips 3.6 %), x0.3 80.5 /
+    # 75.5 / 83.7, x0.1 84.5 / 76.0 / 84.1; with the feet out of the mixture x0.3 81.0 / 74.7 /
+    # 80.4 (flips 0 %), x1 81.5 / 82.7 / 87.3; the ranges prior 97.2 / 67.4 / 79.7]
+    open_prior_weights: tuple[float, ...] | None = (121.2, 121.2, 17.22, 1.434)
     shape_prior_weights: tuple[float, ...] = (100.0, 50.0, 10.0, 5.0)
     # [SMPLify] the angle prior weight is 0.317 * the pose prior weight of the stage
     angle_prior_factor: float = 0.317
