@@ -29,9 +29,9 @@ def fitter(model):
 # The accuracy bounds on FRONT_POSE (arms out, legs straight, seen from the front) hold with the
 # ranges prior, whose pull to a straight standing pose is what settles the leg's depth
 # ambiguity in a frontal view. The open prior, learned from CMU motion where knees are rarely
-# straight (median knee flexion 30 degrees), bends the legs here [measured: PA-MPJPE 47 mm on the
-# noise-free frame, 39 mm even at a tenth of its weights; 7 mm with ranges]: the optimiser is
-# under test here, the open prior is tested on real motion in test_open_prior.
+# straight (median knee flexion 30 degrees), bends the legs here [measured on the noise-free
+# frame: PA-MPJPE 28 mm with the shipped open prior, 22 mm at a third of its weights; 7 mm with
+# ranges]: the optimiser is under test here, the open prior on real motion in test_open_prior.
 @pytest.fixture(scope="module")
 def ranges_fitter(model):
     return Fitter(model, FitConfig(), pose_prior="ranges")

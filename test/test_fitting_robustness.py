@@ -98,7 +98,7 @@ def test_person_cut_by_the_border(fitter):
 def test_coordinates_of_a_million_pixels():
     # A body this small in its image leans on the pose prior: the bounds hold with the ranges
     # prior's pull to a straight standing pose; the open prior, learned from motion with bent
-    # knees, bends FRONT_POSE's straight legs [measured: the pelvis 29 % too near].
+    # knees, bends FRONT_POSE's straight legs [measured with a build of it: the pelvis 29 % too near].
     fitter = Fitter(load_body_model(), FitConfig(), pose_prior="ranges")
     truth = person_params(FRONT_POSE)
     kp = detections(truth)

@@ -107,8 +107,9 @@ class FitConfig:
     # the same annealing steps with the shipped open prior (pose_prior='open'; None = SMPLify's
     # pose_prior_weights; see for_prior). [measured: 0.3 x SMPLify's. The open mixture is much
     # tighter than the ranges prior around the poses it has seen, so SMPLify's weights hold the
-    # body near those poses against the data. Benchmark, mfpm, 8 frames per group/action, PA-MPJPE
-    # mm real-motion / same-model / mismatch: x1 82.0 / 87.4 / 93.6 (flips 3.6 %), x0.3 80.5 /
+    # body near those poses against the data. Benchmark, mfpm, 8 frames per group/action, an
+    # 8-component prior without variance floor, PA-MPJPE mm real-motion / same-model / mismatch:
+    # x1 82.0 / 87.4 / 93.6 (flips 3.6 %), x0.3 80.5 /
     # 75.5 / 83.7, x0.1 84.5 / 76.0 / 84.1; with the feet out of the mixture x0.3 81.0 / 74.7 /
     # 80.4 (flips 0 %), x1 81.5 / 82.7 / 87.3; the ranges prior 97.2 / 67.4 / 79.7]
     open_prior_weights: tuple[float, ...] | None = (121.2, 121.2, 17.22, 1.434)

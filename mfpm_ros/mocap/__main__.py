@@ -7,13 +7,14 @@ import sys
 from typing import Sequence
 
 # The shipped prior's form, chosen by the real-motion benchmark (python -m
-# mfpm_ros.bench.prior_compare): see README "Open pose prior"
+# mfpm_ros.bench.prior_compare): see README "Real motion and the open pose prior"
 DEFAULT_COMPONENTS = 8
 DEFAULT_COVARIANCE = "full"
 # The toe joints are left out of the mixture (a wide 0.5 rad Gaussian each, like the hands): the
 # Daz-friendly release has no toe segment, so in 57 of the 155 clips the retargeting holds the
 # feet at rest and the mixture would learn a needle there that fights the foot keypoints
-# [measured: real-motion 81.0 vs 80.5 mm, flips 0.0 vs 1.8 %, mismatch 80.4 vs 83.7 mm].
+# [measured, 0.3 x SMPLify's weights, no variance floor, toes out vs in: real-motion 81.0 vs
+# 80.5 mm, flips 0.0 vs 1.8 %, same-model 74.7 vs 75.5 mm, mismatch 80.4 vs 83.7 mm].
 DEFAULT_WIDE_JOINTS = ("foot",)
 
 
@@ -51,6 +52,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     pr.add_argument("--covariance", choices=("full", "diag"), default=DEFAULT_COVARIANCE)
     pr.add_argument("--fraction", type=float, default=1.0,
                     help="use every round(1/fraction)-th train clip (data-amount studies)")
+    pr.add_argument("--reg-covar", type=float, default=None,
+                    help="variance floor added to every direction, rad^2 (default: fit_prior's, 0.01)")
     pr.add_argument("--wide-joints", default=",".join(DEFAULT_WIDE_JOINTS),
                     help="SMPL joints left out of the mixture, comma-separated ('foot' = both "
                          f"feet; default {','.join(DEFAULT_WIDE_JOINTS)}; '' for none)")
@@ -67,7 +70,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = args.output or OPEN_POSE_PRIOR
         arrays = build_prior(corpus, out, n_components=args.components,
                              covariance_type=args.covariance, clip_fraction=args.fraction,
-                             wide_joints=tuple(j for j in args.wide_joints.split(",") if j))
+                             wide_joints=tuple(j for j in args.wide_joints.split(",") if j),
+                             **({} if args.reg_covar is None else {"reg_covar": args.reg_covar}))
         print(f"{out}: {len(arrays['weights'])} components ({args.covariance}), "
               f"{int(arrays['frames'])} train frames of {len(arrays['train_clips'])} clips "
               f"(mirrored x2); mean log-likelihood train {float(arrays['train_loglik']):.1f}, "

@@ -78,14 +78,17 @@ def _dims_of(joints) -> np.ndarray:
 
 
 def fit_prior(poses: np.ndarray, n_components: int = 8, covariance_type: str = "full",
-              seed: int = 0, hand_sd_rad: float = 0.2, reg_covar: float = 1e-3,
+              seed: int = 0, hand_sd_rad: float = 0.2, reg_covar: float = 1e-2,
               mirror: bool = True, wide_joints=(), wide_sd_rad: float = 0.5
               ) -> dict[str, np.ndarray]:
     """Fit the mixture to ``poses (N,69)`` (mirrored copies added when ``mirror``); returns
     the arrays of the prior file (module docstring) without the bookkeeping entries.
 
     ``reg_covar`` (rad^2) is added to every variance, inside EM (scikit-learn's
-    ``reg_covar``): the floor of every direction's variance.
+    ``reg_covar``): the floor of every direction's variance [measured: 0.01 (a 5.7 degree sd)
+    against 0.001: real-motion 86.0 vs 90.8 mm, same-model 71.3 vs 75.0 mm (mfpm, 0.3 x SMPLify's
+    weights, 8 frames per group/action): retargeted poses are smooth and regularised, so
+    without a floor a full covariance is a needle in directions real people do use].
     ``wide_joints``: joints left out of the mixture (names, 'wrist' = both wrists): in every
     component an independent Gaussian of ``wide_sd_rad`` about the data's mean, like the hands."""
     from sklearn.mixture import GaussianMixture
