@@ -6,7 +6,6 @@ noise-free frames of held-out poses, 2026-12-16).
 """
 from __future__ import annotations
 
-import dataclasses
 import zipfile
 
 import numpy as np
