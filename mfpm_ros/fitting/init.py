@@ -138,10 +138,13 @@ def cold_start(fitter, info, camera, target: np.ndarray, weight: np.ndarray,
 
 def body_config(config: FitConfig) -> FitConfig:
     """The configuration the body stage runs with from the lifter: its shorter annealing
-    schedule and orientation-test step (the torso start keeps SMPLify's)."""
+    schedule and orientation-test step (the torso start keeps SMPLify's). The lifter's pose
+    prior weights are used as they are with every prior (``open_prior_weights``' four steps do
+    not apply to its shorter schedule; they were measured with the open prior of h/mocap 39984ec)."""
     if config.init != "lifter":
         return config
     return config.replace(pose_prior_weights=config.lifter_pose_prior_weights,
+                          open_prior_weights=None,
                           shape_prior_weights=config.lifter_shape_prior_weights,
                           body_iterations=config.lifter_body_iterations,
                           flip_test_after_steps=config.lifter_flip_test_after_steps,
