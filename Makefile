@@ -14,7 +14,7 @@ STAMP := $(VENV)/.mfpm-installed
 # half the time. PYTEST_ARGS= runs it in one process.
 PYTEST_ARGS ?= -n 2 --dist loadfile -rfE
 
-.PHONY: venv test demo bench bench-quick bench-bodies open-model node-bench soak clean
+.PHONY: venv test demo bench bench-quick bench-bodies open-model pose-prior lifter node-bench soak clean
 
 venv: $(STAMP)
 
@@ -32,11 +32,35 @@ demo: venv
 open-model: venv
 	ANNY_CACHE_DIR=$${ANNY_CACHE_DIR:-$(CURDIR)/.cache/anny} $(PY) -m mfpm_ros.model.open_model_build -o mfpm_ros/data/open_body_neutral.npz
 
-bench: venv bench-bodies
+# The learned initial pose (mfpm_ros/lifter), trained on the CPU from the retargeted CMU corpus's
+# train subjects (out/mocap/cmu_retargeted.npz, see pose-prior): fixed seeds, one thread, the
+# batches made in the trainer's own process (--workers 0; the batches are the same with data
+# processes, each batch is seeded by its number). The shipped weights are these 5000 steps
+# (about an hour on one shared core); LIFTER_STEPS=10000 is the longer run the schedule was
+# designed for. Prints the loss curve, draws docs/lifter/training.png, writes
+# mfpm_ros/data/open_lifter.npz.
+LIFTER_STEPS ?= 5000
+lifter: venv out/mocap/cmu_retargeted.npz
+	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.lifter.training.train --data mocap --corpus out/mocap/cmu_retargeted.npz --steps $(LIFTER_STEPS) --eval-every 250 --workers 0 --out mfpm_ros/data/open_lifter.npz --png docs/lifter/training.png
+
+# real-motion needs the retargeted CMU corpus that `make pose-prior` writes
+bench: venv bench-bodies out/mocap/cmu_retargeted.npz
 	$(PY) -m mfpm_ros.bench.cli --setting all --json docs/bench/results.json --plots docs/bench --markdown docs/bench/results.md
 
-bench-quick: venv bench-bodies
+bench-quick: venv bench-bodies out/mocap/cmu_retargeted.npz
 	$(PY) -m mfpm_ros.bench.cli --quick --setting all --json out/bench-quick.json --plots out/bench-quick
+
+# The open pose prior, rebuilt from the CMU BVH files: every clip retargeted onto the open body
+# model (out/mocap/cmu_retargeted.npz, about 15 CPU-minutes), then the mixture fitted to the
+# train subjects' poses (mfpm_ros/data/open_pose_prior.npz). Deterministic for the same files.
+CMU_BVH_DIR ?= $(CURDIR)/../shared/mocap/cmu
+POSE_PRIOR_JOBS ?= 2
+pose-prior: venv
+	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.mocap retarget --bvh-dir $(CMU_BVH_DIR) --jobs $(POSE_PRIOR_JOBS) -o out/mocap/cmu_retargeted.npz
+	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.mocap prior --corpus out/mocap/cmu_retargeted.npz -o mfpm_ros/data/open_pose_prior.npz
+
+out/mocap/cmu_retargeted.npz:
+	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.mocap retarget --bvh-dir $(CMU_BVH_DIR) --jobs $(POSE_PRIOR_JOBS) -o $@
 
 # The proportions setting's ground-truth bodies, made by Anny (its model with a few local changes
 # is built once, about a minute, then cached like open-model's); remade when the model changes.

@@ -11,7 +11,10 @@ mfpm:
     keypoint_layout: auto
     # Body model file (SMPL .npz/.pkl); empty = the shipped open model.
     model_path: ""
-    # SMPLify pose prior gmm_08.pkl; empty = the built-in prior.
+    # Pose prior: open = the shipped mixture learned from CMU motion capture; ranges =
+    # anatomical range limits and a pull to a neutral pose (no data).
+    pose_prior: open
+    # SMPLify pose prior gmm_08.pkl; empty = the prior pose_prior names.
     gmm_path: ""
     # Pinhole camera used until a sensor_msgs/CameraInfo arrives on `camera_info`
     # (principal point at the image centre).
@@ -24,6 +27,10 @@ mfpm:
     # MFPM energy terms.
     use_head_term: true
     use_orientation_term: true
+    # Where a cold fit (a new person, a lost track) starts: lifter = the learned initial pose
+    # from the keypoints (mfpm_ros/data/open_lifter.npz) | torso = a neutral pose placed by the
+    # shoulders and hips.
+    init: lifter
     # Mesh markers (namespace `mesh`), at most mesh_rate_hz so the mesh never caps the joint rate.
     publish_mesh: true
     mesh_rate_hz: 10.0

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-METHODS = ("smplify", "mfpm_no_head", "mfpm", "mfpm_tracking")
+from mfpm_ros.bench.plan import METHODS  # lifter_only, smplify, mfpm_no_head, mfpm_init_torso, ...
 
 
 @pytest.fixture(scope="module")

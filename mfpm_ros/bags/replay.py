@@ -115,6 +115,14 @@ def parser() -> argparse.ArgumentParser:
                    help="sensor_msgs/CameraInfo topic (default /camera_info, used if the bag has "
                         "it; a topic given here must exist)")
     p.add_argument("--model", default="", help="body model file (default: the open model)")
+    p.add_argument("--pose-prior", choices=("open", "ranges"), default="open",
+                   help="open = the shipped prior learned from CMU motion capture (default), "
+                        "ranges = anatomical range limits and a pull to a neutral pose")
+    p.add_argument("--gmm", default="",
+                   help="SMPLify's gmm_08.pkl as the pose prior (replaces --pose-prior)")
+    p.add_argument("--init", choices=("lifter", "torso"), default="lifter",
+                   help="where cold fits start: the learned initial pose (default) or a neutral "
+                        "pose placed by the torso")
     p.add_argument("--no-mesh", action="store_true", help="no mesh markers (joints and smpl only)")
     p.add_argument("--copy-input", action="store_true",
                    help="also copy every message of the input bag into the output")
@@ -148,7 +156,8 @@ def replay_options(args: argparse.Namespace) -> dict:
                 camera_info_topic=args.camera_info_topic or "/camera_info",
                 camera_info_required=args.camera_info_topic is not None, model=args.model,
                 mesh=not args.no_mesh, copy_input=args.copy_input, timing=args.with_timing,
-                camera_height_m=args.camera_height, camera_pitch_deg=args.camera_pitch)
+                camera_height_m=args.camera_height, camera_pitch_deg=args.camera_pitch,
+                pose_prior=args.pose_prior, gmm=args.gmm, init=args.init)
 
 
 def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
@@ -156,7 +165,8 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
            camera_info_required: bool = False, model: str = "", mesh: bool = True,
            copy_input: bool = False, timing: bool = False, camera_height_m: float | None = None,
            camera_pitch_deg: float = 0.0, progress: bool = False,
-           on_frame=None, reuse_model: bool = False) -> ReplaySummary:
+           on_frame=None, reuse_model: bool = False, pose_prior: str = "open", gmm: str = "",
+           init: str = "lifter") -> ReplaySummary:
     """Replays `bag_path` into `output`. Raises BagError for the input bag, ValueError for a
     bad option, ModelFileError for a bad model; nothing is left at `output` then.
 
@@ -198,7 +208,9 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
     # Imported only now: torch and the model load take seconds, a bad bag is refused at once.
     from mfpm_ros.ros.pipeline import Pipeline, PipelineSettings, fitter_key
 
-    settings = PipelineSettings(input_type=input_type, model_path=model, publish_mesh=mesh)
+    settings = PipelineSettings(input_type=input_type, model_path=model, publish_mesh=mesh,
+                                pose_prior=pose_prior, gmm_path=gmm, init=init)
+    settings.validate()
     pipeline = Pipeline(settings, fitter=_FITTERS.get(fitter_key(settings)) if reuse_model
                         else None)
     if reuse_model:

@@ -76,6 +76,32 @@ class FitConfig:
                                         # torso pose with the depth prior; 2 leave it free]
     min_torso_px: float = 1.0           # 2D torso height below this (px) is degenerate [ours]
 
+    # --- where a cold fit starts (fitting/init.py) ------------------------------------------------
+    # 'lifter': the learned lifter's pose, shape and facing hypotheses (mfpm_ros.lifter, the role
+    # HMR plays in the paper), placed by least squares on the keypoints; 'torso': the relaxed
+    # neutral pose placed and turned by the torso's closed form (stage 1 below) [paper: HMR]
+    init: str = "lifter"
+    # From the lifter the body stage anneals from SMPLify's last two steps only: the pose is
+    # already bent, and the strongly weighted first steps would pull it back to standing
+    # [measured, see README "Learned initial pose"]
+    lifter_pose_prior_weights: tuple[float, ...] = (57.4, 4.78)
+    lifter_shape_prior_weights: tuple[float, ...] = (10.0, 5.0)
+    lifter_body_iterations: tuple[int, ...] = (3, 6)
+    # ... with a pull towards the lifted pose and shape (residual weight per radian / per unit
+    # beta, the form of the tracker's temporal term): the keypoints alone cannot tell a limb's
+    # depth, the lifter's answer to that is the better guess [measured]
+    lifter_anchor_pose_weight: float = 10.0
+    lifter_anchor_shape_weight: float = 20.0
+    # the orientation test (E_o, side-on people) after this many body steps: the lifted limbs are
+    # already posed, as HMR's are in the paper [measured]
+    lifter_flip_test_after_steps: int = 0
+    # a second candidate also for people the lifter itself is unsure about: its two facing
+    # hypotheses both below this probability [ours]
+    lifter_unsure_probability: float = 0.8
+    # torso-stage iterations from the lifted start (the least-squares placement already fits
+    # the translation to all keypoints) [measured]
+    lifter_torso_iterations: int = 0
+
     # --- stage 1: torso init ------------------------------------------------------------------
     torso_iterations: int = 8           # [measured] LM converges in 3-6 on clean input
     # Depth regulariser towards the similar-triangles estimate f * H_3d / H_2d; SMPLify's camera
@@ -121,8 +147,18 @@ class FitConfig:
     side_on_fitted_shape: bool = True
 
     # --- stage 3: body, SMPLify's annealing ------------------------------------------------------
-    # [SMPLify] fit_3d.py: opt_weights = zip([4.04e2, 4.04e2, 57.4, 4.78], [1e2, 5e1, 1e1, .5e1])
+    # [SMPLify] fit_3d.py: opt_weights = zip([4.04e2, 4.04e2, 57.4, 4.78], [1e2, 5e1, 1e1, .5e1]);
+    # used with the ranges prior and with a user's gmm_08.pkl
     pose_prior_weights: tuple[float, ...] = (404.0, 404.0, 57.4, 4.78)
+    # the same annealing steps with the shipped open prior (pose_prior='open'; None = SMPLify's
+    # pose_prior_weights; see for_prior). [measured: 0.3 x SMPLify's. The open mixture is much
+    # tighter than the ranges prior around the poses it has seen, so SMPLify's weights hold the
+    # body near those poses against the data. Benchmark, mfpm, 8 frames per group/action, an
+    # 8-component prior without variance floor, PA-MPJPE mm real-motion / same-model / mismatch:
+    # x1 82.0 / 87.4 / 93.6 (flips 3.6 %), x0.3 80.5 /
+    # 75.5 / 83.7, x0.1 84.5 / 76.0 / 84.1; with the feet out of the mixture x0.3 81.0 / 74.7 /
+    # 80.4 (flips 0 %), x1 81.5 / 82.7 / 87.3; the ranges prior 97.2 / 67.4 / 79.7]
+    open_prior_weights: tuple[float, ...] | None = (121.2, 121.2, 17.22, 1.434)
     shape_prior_weights: tuple[float, ...] = (100.0, 50.0, 10.0, 5.0)
     # A model whose file carries its shape population (the open model) gets E_beta from it
     # (priors.population_prior): each age band's covariance widened by ``shape_prior_floor_sd``
@@ -222,13 +258,27 @@ class FitConfig:
                              "have one entry per annealing step")
         if not self.shape_prior_strength > 0 or not self.shape_prior_floor_sd >= 0:
             raise ValueError("shape_prior_strength must be > 0 and shape_prior_floor_sd >= 0")
+        if len(self.lifter_pose_prior_weights) != len(self.lifter_shape_prior_weights) or \
+                len(self.lifter_pose_prior_weights) != len(self.lifter_body_iterations):
+            raise ValueError("lifter_pose_prior_weights, lifter_shape_prior_weights and "
+                             "lifter_body_iterations must have one entry per annealing step")
+        from .init import INIT_CHOICES
+        if self.init not in INIT_CHOICES:
+            raise ValueError(f"init must be one of {', '.join(INIT_CHOICES)}, not {self.init!r}")
         if self.jacobian not in ("exact", "finite_difference"):
             raise ValueError(f"jacobian must be 'exact' or 'finite_difference', not {self.jacobian!r}")
         if self.optimizer not in ("lm", "lbfgs", "adam"):
             raise ValueError(f"optimizer must be 'lm', 'lbfgs' or 'adam', not {self.optimizer!r}")
         self.pose_prior_weights = tuple(float(w) for w in self.pose_prior_weights)
+        if self.open_prior_weights is not None:
+            if len(self.open_prior_weights) != len(self.pose_prior_weights):
+                raise ValueError("open_prior_weights must have one entry per annealing step")
+            self.open_prior_weights = tuple(float(w) for w in self.open_prior_weights)
         self.shape_prior_weights = tuple(float(w) for w in self.shape_prior_weights)
         self.body_iterations = tuple(int(n) for n in self.body_iterations)
+        self.lifter_pose_prior_weights = tuple(float(w) for w in self.lifter_pose_prior_weights)
+        self.lifter_shape_prior_weights = tuple(float(w) for w in self.lifter_shape_prior_weights)
+        self.lifter_body_iterations = tuple(int(n) for n in self.lifter_body_iterations)
 
     # --- presets for the benchmark's methods ----------------------------------------------------------
     @classmethod
@@ -236,6 +286,14 @@ class FitConfig:
         """SMPLify's method: data term and priors only, its shoulder-distance flip test."""
         return cls(**{"use_head_term": False, "use_orientation_term": False,
                       "smplify_flip_test": True, **overrides})
+
+    @classmethod
+    def lifter_only(cls, **overrides) -> "FitConfig":
+        """No optimisation: the lifter's most likely pose placed by least squares, through the
+        same path as a cold fit's start (the benchmark's ``lifter_only``)."""
+        return cls(**{"init": "lifter", "lifter_pose_prior_weights": (),
+                      "lifter_shape_prior_weights": (), "lifter_body_iterations": (),
+                      "use_head_term": False, "use_orientation_term": False, **overrides})
 
     @classmethod
     def mfpm_no_head(cls, **overrides) -> "FitConfig":
@@ -248,6 +306,14 @@ class FitConfig:
         strength on the population's bands as they are."""
         return cls(**{"cold_width_factors": (), "side_on_fitted_shape": False,
                       "shape_prior_floor_sd": 0.0, "shape_prior_strength": 1.0, **overrides})
+
+    def for_prior(self, pose_prior: str) -> "FitConfig":
+        """This configuration with the annealed pose prior weights of ``pose_prior`` ('open',
+        'ranges', or 'gmm' for a user's file) as ``pose_prior_weights``."""
+        if pose_prior == "open" and self.open_prior_weights is not None \
+                and self.open_prior_weights != self.pose_prior_weights:
+            return dataclasses.replace(self, pose_prior_weights=self.open_prior_weights)
+        return self
 
     def replace(self, **changes) -> "FitConfig":
         return dataclasses.replace(self, **changes)

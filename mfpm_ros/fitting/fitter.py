@@ -27,6 +27,7 @@ from mfpm_ros.model.keypoints import (END_POINTS, HEAD_POINTS, LAYOUTS, TORSO_PO
                          keypoint_regressor, keypoint_rotation_joints)
 from mfpm_ros.geometry import Camera
 from . import energy as E
+from . import init as I
 from . import priors as Pr
 from . import stages as S
 from .config import FitConfig
@@ -144,19 +145,24 @@ class Fitter:
     """The MFPM optimiser for one body model (see module docstring).
 
     ``config`` may be replaced between calls (the node does so when parameters change).
-    ``gmm_path``: SMPLify's ``gmm_08.pkl`` (or any mixture in its layout) as the pose prior;
-    None uses the built-in range + neutral prior. A bad GMM file raises ``ModelFileError``.
+    ``pose_prior``: ``'open'`` (default: the shipped mixture learned from CMU motion capture)
+    or ``'ranges'`` (the built-in range + neutral prior); ``gmm_path``: SMPLify's
+    ``gmm_08.pkl`` (or any mixture in its layout), used instead of either when given. A bad
+    GMM file raises ``ModelFileError``.
     """
 
     def __init__(self, model: BodyModel, config: FitConfig | None = None,
-                 gmm_path: str | None = None, device: str = "cpu") -> None:
+                 gmm_path: str | None = None, device: str = "cpu",
+                 pose_prior: str = "open", lifter=None) -> None:
         self.model = model
+        self.pose_prior = "gmm" if gmm_path else pose_prior
         self.config = config if config is not None else FitConfig()
         self.device = torch.device(device)
         self.model64 = _model_as_float64(model, self.device)
         self.forward = KeypointForward(self.model64)
         self.landmark_names = self.forward.landmark_names
-        self.gmm = Pr.load_gmm(gmm_path).to(torch.float64, self.device) if gmm_path else None
+        prior_file = Pr.pose_prior_path(pose_prior, gmm_path)
+        self.gmm = Pr.load_gmm(prior_file).to(torch.float64, self.device) if prior_file else None
         self._shape_prior_cache: tuple | None = None
         self.spheres = Pr.build_spheres(self.model64).to(torch.float64, self.device)
         lo, hi = Pr.range_limits_rad()
@@ -172,6 +178,40 @@ class Fitter:
         self._output_rotation_joints = torch.as_tensor(keypoint_rotation_joints("body25"))
         surface = model.surface_vertex_count
         self._surface = surface if surface and surface > 0 else model.num_vertices
+        # the learned initial pose (config.init == 'lifter'): a Lifter, a weights path, or None
+        # for the packaged weights; loaded now when it is used (a bad file fails here, naming it)
+        self._lifter = lifter
+        if self.config.init == "lifter":
+            self.lifter  # noqa: B018
+
+    @property
+    def lifter(self):
+        """The lifter cold fits start from (loaded on first use; ``ModelFileError`` for a bad
+        weights file)."""
+        if self._lifter is None or isinstance(self._lifter, (str, bytes)) or hasattr(
+                self._lifter, "__fspath__"):
+            from mfpm_ros.lifter import Lifter
+            self._lifter = Lifter(self._lifter)
+        return self._lifter
+
+    @property
+    def lifter_shapes_apply(self) -> bool:
+        """Whether the lifter's betas mean something on this model: it is the body model the
+        lifter was trained on (else cold fits start from the mean shape)."""
+        meta = getattr(self.lifter, "meta", {})
+        return meta.get("body_model") == self.model.name and \
+            self.model.num_betas == self.lifter.config.num_betas
+
+    @property
+    def config(self) -> FitConfig:
+        """The configuration the stages use: the one given, with the annealed pose prior
+        weights of the prior in use (``FitConfig.for_prior``)."""
+        return self._config
+
+    @config.setter
+    def config(self, value: FitConfig) -> None:
+        self._given_config = value
+        self._config = value.for_prior(self.pose_prior)
 
     @property
     def shape_prior(self) -> Pr.GMMPrior | None:
@@ -357,51 +397,25 @@ class Fitter:
             return
         people = [ids[k] for k in good]
         n = len(people)
-        p0 = start.params[good]
-        depth = start.depth[good]
-        # Orientation candidates (a second row per person that has one):
-        # * side-on and MFPM's stage 2 on: the paper's 180-degree turn, decided by E_o;
-        # * SMPLify's test instead: the 180-degree turn when the shoulders are narrow, decided
-        #   by the total energy after stage 3;
-        # * otherwise, for an oblique view: the other sign of the closed-form turn (the torso
-        #   cannot tell them apart), decided by the total energy after stage 3.
-        turn = np.zeros(n, bool)
-        if cfg.use_orientation_term and len(info.end_rows_t):
-            turn = start.side_on[good].copy()
-        elif cfg.smplify_flip_test:
-            turn = start.shoulders_narrow[good].copy()
-        yaw = start.yaw[good]
-        # other turns, for bodies whose proportions are not the mean's (and the closed-form
-        # turn's other sign); side-on bodies are the orientation stage's: with it off they keep
-        # the plain fit
-        extra_owner, extra_angle = [], []
-        for b in range(n):
-            if turn[b]:
-                extra_owner.append(b)
-                extra_angle.append(np.pi)
-            elif not start.side_on[good][b]:
-                for y in S.yaw_hypotheses(start.cos_yaw[good][b], cfg):
-                    extra_owner.append(b)
-                    extra_angle.append(y - yaw[b])
-        alt = np.isin(np.arange(n), extra_owner)
-        by_e_o = turn if cfg.use_orientation_term else np.zeros(n, bool)
-        owner = list(range(n)) + extra_owner
-        p = np.concatenate([p0, S.turned_about_vertical(p0[extra_owner], info,
-                                                        np.asarray(extra_angle))]) \
-            if extra_owner else p0
+        begin = I.cold_start(self, info, camera, target[people], weight[people], start, good, cfg)
+        owner, alt, by_e_o = begin.owner, begin.second, begin.by_e_o
+        body_cfg = I.body_config(cfg)
         all_targets = FrameTargets(torch.as_tensor(target[people]), torch.as_tensor(weight[people]))
         timing = {"torso": 0.0, "orientation": 0.0, "body": 0.0, "head": 0.0}
         # stage 1 (timed from the closed-form start)
         targets = all_targets.select(torch.as_tensor(owner))
-        params, used = S.torso_stage(self, info, camera, targets, torch.as_tensor(p),
-                                     torch.as_tensor(depth[owner]), cfg)
+        params, used = S.torso_stage(self, info, camera, targets, torch.as_tensor(begin.params),
+                                     torch.as_tensor(begin.depth), body_cfg)
         timing["torso"] = (time.perf_counter() - t0) * 1e3
         rows = S.Candidates(n, owner, params, targets, used)
+        if begin.anchor is not None:
+            rows.anchor = torch.as_tensor(begin.anchor)
+        anchor_weights = I.anchor_weights(cfg)
         pending_e_o = {b for b in range(n) if alt[b] and by_e_o[b]}
         pending_total = {b for b in range(n) if alt[b] and not by_e_o[b]}
         # stage 3, with the MFPM orientation decision after `flip_test_after_steps` steps
-        steps = len(cfg.pose_prior_weights)
-        decide_at = min(max(cfg.flip_test_after_steps, 0), steps)
+        steps = len(body_cfg.pose_prior_weights)
+        decide_at = min(max(body_cfg.flip_test_after_steps, 0), steps)
         for step in range(steps + 1):
             if pending_e_o and decide_at == step:
                 t2 = time.perf_counter()
@@ -416,7 +430,7 @@ class Fitter:
                 if bool(no_ends.any()):
                     # no wrist or ankle seen: E_o cannot tell; the fit's E_B decides instead
                     e_b = self._energy(info, camera, rows.targets, rows.params,
-                                       min(step, steps - 1)).terms()["joints"]
+                                       min(step, steps - 1), body_cfg).terms()["joints"]
                     score = torch.where(no_ends, e_b, score)
                 rows.decide(pending_e_o, score, "orientation_other")
                 pending_e_o = set()
@@ -425,13 +439,15 @@ class Fitter:
                 break
             t2 = time.perf_counter()
             rows.params, used, rows.damping = S.body_step(
-                self, info, camera, rows.targets, rows.params, cfg, step, rows.damping)
+                self, info, camera, rows.targets, rows.params, body_cfg, step, rows.damping,
+                anchor=None if rows.anchor is None else (rows.anchor, anchor_weights))
             rows.body_iterations = rows.body_iterations + used
             timing["body"] += (time.perf_counter() - t2) * 1e3
         if pending_total:
             # both signs / both orientations fully fitted: the lower total energy is kept
             t2 = time.perf_counter()
-            total = self._energy(info, camera, rows.targets, rows.params, steps - 1).total()
+            total = self._energy(info, camera, rows.targets, rows.params, steps - 1,
+                                 body_cfg).total()
             rows.decide(pending_total, total, "total_other")
             timing["orientation"] += (time.perf_counter() - t2) * 1e3
         params, targets = rows.params, rows.targets
@@ -465,10 +481,12 @@ class Fitter:
         side = np.where(np.isnan(ratios), True, ratios < self.config.side_on_ratio).all(-1)
         return {b for b, s in zip(people, side) if not s}
 
-    def _energy(self, info, camera, targets, params, step: int) -> E.Energy:
-        """The stage-3 energy of annealing step ``step`` at params (B,85), per person."""
+    def _energy(self, info, camera, targets, params, step: int,
+                config: FitConfig | None = None) -> E.Energy:
+        """The stage-3 energy of annealing step ``step`` (of ``config``'s schedule, default the
+        fitter's) at params (B,85), per person."""
         terms = TermsAt(self, info, camera, targets, params.unsqueeze(0))
-        energy = S.body_energy(terms, self.config, step)
+        energy = S.body_energy(terms, config or self.config, step)
         return E.Energy({name: r[0] for name, r in energy.blocks.items()})
 
     # warm: final stage only

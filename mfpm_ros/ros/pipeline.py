@@ -25,6 +25,8 @@ from mfpm_ros.fitting import FitConfig, Fitter, Tracker
 from mfpm_ros.geometry import Camera, CameraInfoError
 
 LAYOUT_CHOICES = ("auto", "body25", "coco17", "coco18")
+INIT_CHOICES = ("lifter", "torso")         # fitting.init.INIT_CHOICES
+POSE_PRIORS = ("open", "ranges")           # fitting.priors.POSE_PRIORS
 DEVICE_CHOICES = ("cpu", "cuda")
 
 
@@ -35,6 +37,7 @@ class PipelineSettings:
     input_type: str = "float32_multiarray"
     keypoint_layout: str = "auto"          # 'auto': inferred from the keypoint count
     model_path: str = ""                   # '' = the shipped open body model
+    pose_prior: str = "open"               # 'open' (learned from CMU mocap) | 'ranges'
     gmm_path: str = ""                     # SMPLify's gmm_08.pkl, if the user has it
     focal_length_px: float = 1000.0        # used until a CameraInfo arrives
     image_width: int = 1280
@@ -44,6 +47,7 @@ class PipelineSettings:
     camera_frame: str = OPTICAL_FRAME
     use_head_term: bool = True
     use_orientation_term: bool = True
+    init: str = "lifter"                   # cold fits start from the lifter, or the torso alone
     publish_mesh: bool = True
     mesh_rate_hz: float = 10.0
     mesh_alpha: float = outputs.MESH_ALPHA   # 1.0: opaque, so viewers keep depth writes on
@@ -59,6 +63,10 @@ class PipelineSettings:
             raise ValueError(f"keypoint_layout '{self.keypoint_layout}' is not one of {', '.join(LAYOUT_CHOICES)}")
         if self.device not in DEVICE_CHOICES:
             raise ValueError(f"device '{self.device}' is not one of {', '.join(DEVICE_CHOICES)}")
+        if self.init not in INIT_CHOICES:
+            raise ValueError(f"init '{self.init}' is not one of {', '.join(INIT_CHOICES)}")
+        if self.pose_prior not in POSE_PRIORS:
+            raise ValueError(f"pose_prior '{self.pose_prior}' is not one of {', '.join(POSE_PRIORS)}")
         positive = {"focal_length_px": self.focal_length_px, "image_width": self.image_width,
                     "image_height": self.image_height, "max_people": self.max_people}
         for name, value in positive.items():
@@ -73,14 +81,15 @@ class PipelineSettings:
 
     def fit_config(self) -> FitConfig:
         return FitConfig(use_head_term=self.use_head_term,
-                         use_orientation_term=self.use_orientation_term)
+                         use_orientation_term=self.use_orientation_term, init=self.init)
 
 
 # The /diagnostics figures measured with the wall clock.
 TIMING_KEYS = ("fit_latency_mean_ms", "fit_latency_p95_ms")
 
 # Settings whose change needs a new model / fitter rather than a new config.
-_MODEL_SETTINGS = ("model_path", "gmm_path", "device")
+# (init: the lifter's weights are loaded, and a bad file reported, when it is switched on)
+_MODEL_SETTINGS = ("model_path", "pose_prior", "gmm_path", "device", "init")
 
 
 def fitter_key(settings: PipelineSettings) -> tuple:
@@ -157,7 +166,8 @@ class Pipeline:
         s = self.settings
         if fitter is None:
             model = load_body_model(s.model_path or None, device=s.device)
-            fitter = Fitter(model, s.fit_config(), gmm_path=s.gmm_path or None, device=s.device)
+            fitter = Fitter(model, s.fit_config(), gmm_path=s.gmm_path or None, device=s.device,
+                            pose_prior=s.pose_prior)
         self.model = fitter.model
         self.fitter = fitter
         self.tracker = Tracker(self.fitter)

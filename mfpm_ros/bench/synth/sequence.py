@@ -16,7 +16,7 @@ from .actions import ACTION_SPECS, DEFAULT_SECONDS, SETTINGS, canonical_name
 from .bodies import (_default_model, _dominant_joint_of_landmarks, _layout_names, _perturbed_model,
                      _regressor, random_adult_betas)
 from .config import SceneConfig, SynthConfig
-from .corruption import _head_occlusion, _torso_occlusion, corrupt
+from .corruption import detect
 from .motion import _path, action_pose
 
 HEAD_JOINT = JOINT_INDEX["head"]
@@ -326,17 +326,11 @@ def make_sequence(name: str, *, people: int = 1, seconds: float | None = None,
             # One stream per (frame, person): a frame's corruption never depends on who else
             # is in it or on how many frames the sequence has.
             prng = _rng(seed, name, "corruption", setting, layout, i, p)
-            pts = d["kp_c"][i]
-            in_front = cam.in_front(pts)          # behind the camera: missing, xy 0
-            uv = np.where(in_front[:, None], cam.project(pts), 0.0)
-            clean = np.concatenate([uv, in_front[:, None].astype(float)], 1)
-            nose = d["j25_c"][i][0]
-            occ = (_head_occlusion(names, d["head_fwd"][i], d["head_left"][i], -nose / np.linalg.norm(nose))
-                   | _torso_occlusion(uv, pts[:, 2], names))
-            det = corrupt(clean, occ, cam, names, prng, cfg.corruption)
-            inside = cam.inside(clean) & in_front
-            if inside.sum() < scene.min_visible:
+            seen = detect(d["kp_c"][i], d["j25_c"][i][0], d["head_fwd"][i], d["head_left"][i],
+                          cam, names, prng, cfg.corruption, scene.min_visible)
+            if seen is None:
                 continue
+            det, clean = seen
             tids.append(people_info[p].track_id)
             kps.append(det); kpc.append(clean); j3.append(d["j25_c"][i]); sm.append(d["smpl"][i])
             hf.append(d["head_fwd"][i])
