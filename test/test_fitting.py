@@ -49,7 +49,10 @@ def test_front_view_noise_free_pa_mpjpe_below_15mm(ranges_fitter):
     assert result.joints3d[:, 2].min() > 2.0
     assert result.joints3d[1, 1] < result.joints3d[8, 1] < result.joints3d[11, 1]  # y down
     assert set(result.timing_ms) >= {"torso", "orientation", "body", "head", "total"}
-    assert result.iterations["torso"] > 0 and result.iterations["body"] > 0
+    # from the lifter (the default start) the torso stage runs no iterations
+    # (FitConfig.lifter_torso_iterations = 0); the body stage always does
+    assert result.iterations["body"] > 0
+    assert (result.iterations["torso"] > 0) == (fitter.config.init == "torso")
 
 
 def test_side_on_flip_is_fixed_by_the_orientation_stage(model):
