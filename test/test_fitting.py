@@ -62,8 +62,10 @@ def test_side_on_flip_is_fixed_by_the_orientation_stage(model):
     truth = person_params(WALK_POSE, yaw_deg=-90.0, distance=3.0)
     kp = detections(truth)[None]
     true_joints = keypoints_3d(truth)
-    with_stage = Fitter(model, FitConfig()).fit(kp, "body25", CAMERA)[0]
-    without = Fitter(model, FitConfig(use_orientation_term=False)).fit(kp, "body25", CAMERA)[0]
+    # (from the torso start: the lifter's start faces the right way without the stage)
+    with_stage = Fitter(model, FitConfig(init="torso")).fit(kp, "body25", CAMERA)[0]
+    without = Fitter(model, FitConfig(init="torso", use_orientation_term=False)).fit(
+        kp, "body25", CAMERA)[0]
     assert with_stage.fitted and without.fitted
     assert with_stage.iterations["orientation_candidates"] == 2
     assert without.iterations["orientation_candidates"] == 1
