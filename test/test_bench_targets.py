@@ -25,7 +25,7 @@ def results() -> dict:
         "smplify": method({"Walking": 60.0, "Sitting": 70.0}, head_err_deg=30.0),
         "mfpm_no_head": method({"Walking": 55.0, "Sitting": 66.0}),
         "mfpm": method({"Walking": 50.0, "Sitting": 65.0}, head_visible={"Walking": 49.0, "Sitting": None},
-                       flip_rate=0.01, head_err_deg=20.0, cold_p50=400.0),
+                       flip_rate=0.01, head_err_deg=20.0, cold_p50=40.0),
         "mfpm_tracking": method({"Walking": 48.0, "Sitting": 64.0}, warm_p50=15.0),
     }}}
 
@@ -40,7 +40,7 @@ def test_every_target_met():
         "mfpm PA-MPJPE < smplify on every action",
         "mfpm PA-MPJPE < mfpm_no_head where the head is visible",
         "mfpm flip rate < 2 %", "mfpm head error >= 30 % below smplify",
-        "cold p50 <= 500 ms (mfpm)", "warm p50 <= 20 ms (mfpm_tracking)"}
+        "cold p50 <= 50 ms per person (mfpm)", "warm p50 <= 20 ms (mfpm_tracking)"}
     assert all(t["pass"] for t in out.values()), out
     # Actions without a head-visible frame are left out of the head target.
     assert out["mfpm PA-MPJPE < mfpm_no_head where the head is visible"]["actions"] == ["Walking"]
@@ -55,8 +55,8 @@ def test_every_target_met():
     (lambda m: m["mfpm"].update(flip_rate=0.02), "mfpm flip rate < 2 %", {"mfpm": 0.02}),
     # 30 % below 30 degrees is 21: 21.5 misses it
     (lambda m: m["mfpm"].update(head_err_deg=21.5), "mfpm head error >= 30 % below smplify", None),
-    (lambda m: m["mfpm"]["latency_ms"].update(cold_p50=500.5), "cold p50 <= 500 ms (mfpm)",
-     {"cold_p50": 500.5}),
+    (lambda m: m["mfpm"]["latency_ms"].update(cold_p50=50.5), "cold p50 <= 50 ms per person (mfpm)",
+     {"cold_p50": 50.5}),
     (lambda m: m["mfpm_tracking"]["latency_ms"].update(warm_p50=20.1),
      "warm p50 <= 20 ms (mfpm_tracking)", {"warm_p50": 20.1}),
 ])
@@ -76,7 +76,7 @@ def test_targets_at_their_limits_pass():
     settings = copy.deepcopy(results())
     methods = settings["same-model"]["methods"]
     methods["mfpm"].update(head_err_deg=21.0)                  # exactly 30 % below
-    methods["mfpm"]["latency_ms"].update(cold_p50=500.0)
+    methods["mfpm"]["latency_ms"].update(cold_p50=50.0)
     methods["mfpm_tracking"]["latency_ms"].update(warm_p50=20.0)
     methods["mfpm"].update(flip_rate=0.0199)
     assert all(t["pass"] for t in check_targets(settings, ACTIONS))

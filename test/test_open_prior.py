@@ -153,13 +153,17 @@ def test_depth_ambiguity_resolved_by_the_open_prior_not_by_ranges():
     assert truth[R_HIP, 2] - truth[R_KNEE, 2] > 0.15
     assert truth[L_ELBOW, 2] - truth[L_WRIST, 2] > 0.15
 
-    def depth_gaps(prior: str):
-        fit = Fitter(model, FitConfig(), pose_prior=prior).fit(keypoints[None], "body25",
-                                                              camera)[0]
+    def depth_gaps(prior: str, init: str):
+        fit = Fitter(model, FitConfig(init=init), pose_prior=prior).fit(keypoints[None], "body25",
+                                                                       camera)[0]
         j = fit.joints3d
         return j[R_HIP, 2] - j[R_KNEE, 2], j[L_ELBOW, 2] - j[L_WRIST, 2]
 
-    knee, wrist = depth_gaps("open")
+    # From the torso start the prior alone decides the limbs' depth.
+    knee, wrist = depth_gaps("open", "torso")
     assert knee > 0.05 and wrist > 0.05, (knee, wrist)
-    _, wrist_r = depth_gaps("ranges")
+    _, wrist_r = depth_gaps("ranges", "torso")
     assert wrist_r < 0.0, wrist_r                  # the forearm bent backwards
+    # The default start (the lifter, trained on the same motion) gets both limbs right too.
+    knee, wrist = depth_gaps("open", "lifter")
+    assert knee > 0.05 and wrist > 0.05, (knee, wrist)

@@ -92,17 +92,24 @@ def test_short_proportions_benchmark(tmp_path, bodies):
 
 # --- the cold start on bodies of other proportions ----------------------------------------------
 # Exact keypoints of a child 1.22 m tall (9 years) and of an adult 1.70 m tall whose shoulders
-# are 25 % narrow for the height, made by Anny (outside the fitted model's shape space), seen
-# from the front and turned 30 degrees. Measured (limb PA-MPJPE: BODY_25 without the head
-# points; facing error): child 17.2 / 16.6 mm, 0.2 / 1.5 deg; narrow shoulders 22.8 / 19.6 mm,
-# 0.3 / 10.1 deg (front / 30 degrees). Bounds about 1.8x; the facing bound is the issue's 15.
-# The mean-proportions start turned the narrow-shouldered body 23.6 degrees away (41.8 mm).
+# are 25 % narrow for the height, made by Anny (outside the fitted model's shape space), standing
+# straight (fit_helpers.FRONT_POSE), seen from the front and turned 30 degrees. Measured (limb
+# PA-MPJPE: BODY_25 without the head points; facing error), front / 30 degrees:
+# - the default fit (the lifter's start, the open pose prior): child 26.9 / 33.8 mm, 1.9 / 3.1
+#   deg; narrow shoulders 43.9 / 54.5 mm, 1.9 / 5.8 deg. The open prior bends straight legs (CMU
+#   knees are rarely straight): with the ranges prior the same start gives 16.0 / 17.9 and
+#   32.0 / 19.0 mm.
+# - the torso start with the ranges prior (the proportions handling alone): child 17.2 / 16.6
+#   mm, 0.0 / 1.7 deg; narrow 22.8 / 19.6 mm, 0.3 / 10.1 deg.
+# - the mean-proportions torso start turned the narrow-shouldered body 22-24 degrees away.
+# Bounds about 1.5x (the default) and 1.8x (the torso start); the facing bound is the issue's 15.
 CHILD, NARROW = 15, 6
 COLD_FACING_DEG = 15.0
-COLD_BOUNDS_MM = {("child", 0): 30.0, ("child", 30): 30.0, ("narrow", 0): 40.0, ("narrow", 30): 40.0}
+DEFAULT_BOUNDS_MM = {("child", 0): 40.0, ("child", 30): 50.0, ("narrow", 0): 65.0, ("narrow", 30): 80.0}
+TORSO_BOUNDS_MM = {("child", 0): 30.0, ("child", 30): 30.0, ("narrow", 0): 40.0, ("narrow", 30): 40.0}
 
 
-def _cold_fit(bodies, k, yaw_deg, config):
+def _cold_fit(bodies, k, yaw_deg, config, pose_prior="open"):
     from fit_helpers import (BODY_JOINTS, CAMERA, FRONT_POSE, detections, facing_yaw_deg,
                              keypoints_3d, model64, person_params)
     from mfpm_ros.bench.metrics import pa_mpjpe
@@ -111,7 +118,8 @@ def _cold_fit(bodies, k, yaw_deg, config):
     model, _ = model64()
     body = bodies.model_for(model, k)
     truth = person_params(FRONT_POSE, betas=bodies.betas[k], yaw_deg=yaw_deg, distance=3.0)
-    result = Fitter(model, config).fit(detections(truth, model=body)[None], "body25", CAMERA)[0]
+    result = Fitter(model, config, pose_prior=pose_prior).fit(
+        detections(truth, model=body)[None], "body25", CAMERA)[0]
     assert result.fitted, result.reason
     gt = keypoints_3d(truth, model=body)
     facing = abs((facing_yaw_deg(result.joints3d) - facing_yaw_deg(gt) + 180.0) % 360.0 - 180.0)
@@ -120,21 +128,27 @@ def _cold_fit(bodies, k, yaw_deg, config):
 
 @pytest.mark.parametrize("who,k", [("child", CHILD), ("narrow", NARROW)])
 @pytest.mark.parametrize("yaw_deg", [0, 30])
-def test_cold_start_of_a_child_and_narrow_shoulders(bodies, who, k, yaw_deg):
+@pytest.mark.parametrize("start", ["default", "torso"])
+def test_cold_start_of_a_child_and_narrow_shoulders(bodies, who, k, yaw_deg, start):
     from mfpm_ros.fitting import FitConfig
 
     assert (str(bodies.group[k]), round(float(bodies.height[k]), 2)) in \
         (("child", 1.22), ("narrow_shoulders", 1.70))
-    facing, error = _cold_fit(bodies, k, yaw_deg, FitConfig())
+    if start == "default":
+        facing, error = _cold_fit(bodies, k, yaw_deg, FitConfig())
+        bound = DEFAULT_BOUNDS_MM[who, yaw_deg]
+    else:
+        facing, error = _cold_fit(bodies, k, yaw_deg, FitConfig(init="torso"), "ranges")
+        bound = TORSO_BOUNDS_MM[who, yaw_deg]
     assert facing < COLD_FACING_DEG, f"facing {facing:.1f} deg off"
-    assert error < COLD_BOUNDS_MM[who, yaw_deg], f"limb PA-MPJPE {error:.1f} mm"
+    assert error < bound, f"limb PA-MPJPE {error:.1f} mm"
 
 
 def test_mean_proportions_cold_start_turns_narrow_shoulders_away(bodies):
-    """The old cold start (the turn from the mean model's widths, the mean-adult shape prior's
-    strength) reads the narrow shoulders of a body facing the camera as a turn: the test
-    above can fail."""
+    """The old cold start (the torso start's turn from the mean model's widths, the mean-adult
+    shape prior's strength) reads the narrow shoulders of a body facing the camera as a turn:
+    the torso-start test above can fail."""
     from mfpm_ros.fitting import FitConfig
 
-    facing, _ = _cold_fit(bodies, NARROW, 0, FitConfig.mean_proportions())
+    facing, _ = _cold_fit(bodies, NARROW, 0, FitConfig.mean_proportions(init="torso"))
     assert facing > COLD_FACING_DEG, f"facing {facing:.1f} deg off"

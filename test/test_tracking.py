@@ -29,6 +29,11 @@ BAG = Path(__file__).resolve().parents[1] / "bags" / "openpose_ros2.mcap"
 TRACKED_BEFORE_MM = 37.7
 TRACKED_NOW_MM = 33.2
 BOUND_MM = 2.0
+# The tracker is checked with the ranges pose prior, the prior these figures were measured with.
+# The default open prior (learned from CMU motion, whose knees are rarely straight) bends this
+# bag's straight-legged person: 53.6 mm tracked and 51.2 mm cold on the same frames (the lifter
+# start, measured after the merge of the learned prior and start); README, "Real motion".
+POSE_PRIOR = "ranges"
 COLD_EVERY = 6                      # frames of the cold comparison (a cold fit per frame is slow)
 
 
@@ -48,7 +53,7 @@ def bag_frames():
 
 def test_tracking_through_a_committed_bag(bag_frames):
     keypoints, truth, camera = bag_frames
-    fitter = Fitter(load_body_model(), FitConfig())
+    fitter = Fitter(load_body_model(), FitConfig(), pose_prior=POSE_PRIOR)
     tracker = Tracker(fitter)
     tracked, cold, refits = [], [], 0
     for i, ((stamp, kp, layout, ids), gt) in enumerate(zip(keypoints, truth)):

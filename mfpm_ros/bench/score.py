@@ -235,10 +235,7 @@ def check_targets(settings: dict, actions: Sequence[str]) -> list[dict]:
                                     if sp["head_err_deg"] else None}})
         if s == "proportions" and "mismatch" in settings and "mfpm" in settings["mismatch"]["methods"]:
             out += _proportions_targets(mf, default_methods(settings["mismatch"]["methods"])["mfpm"])
-        lat = mf["latency_ms"]
-        if lat["cold_p50"] is not None:
-            out.append({"setting": s, "target": "cold p50 <= 500 ms (mfpm)",
-                        "pass": lat["cold_p50"] <= 500, "figures": {"cold_p50": lat["cold_p50"]}})
+        # mfpm's cold p50 target is the learned start's (lifter_targets: 50 ms per person)
         if "mfpm_tracking" in ms and ms["mfpm_tracking"]["latency_ms"]["warm_p50"] is not None:
             w = ms["mfpm_tracking"]["latency_ms"]["warm_p50"]
             out.append({"setting": s, "target": "warm p50 <= 20 ms (mfpm_tracking)",
