@@ -195,9 +195,14 @@ class Pipeline:
     def set_camera_info(self, msg) -> None:
         """Takes intrinsics and image size from a sensor_msgs/CameraInfo (AdapterError if bad)."""
         try:
-            self._camera_info = Camera.from_camera_info(msg)
+            camera = Camera.from_camera_info(msg)
         except CameraInfoError as error:
             raise AdapterError(str(error)) from None
+        if camera != self.camera():
+            # Other intrinsics put every tracked person at another depth and scale: a warm
+            # start from the old camera's solution would take frames to walk there.
+            self.tracker.reset()
+        self._camera_info = camera
         header = getattr(msg, "header", None)
         self._camera_info_frame = str(getattr(header, "frame_id", "") or "")
 
