@@ -107,6 +107,14 @@ class LayoutInfo:
     torso_height: float              # mid-shoulders to mid-hips
 
 
+def torso_measures(torso: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shoulder width, hip width and torso height (mid-shoulders to mid-hips) of torso points
+    (..., 4, 3) in ``TORSO_POINTS`` order (left/right shoulder, left/right hip)."""
+    ls, rs, lh, rh = (torso[..., i, :] for i in range(4))
+    return (np.linalg.norm(ls - rs, axis=-1), np.linalg.norm(lh - rh, axis=-1),
+            np.linalg.norm(0.5 * (ls + rs) - 0.5 * (lh + rh), axis=-1))
+
+
 def _model_as_float64(model: BodyModel, device) -> BodyModel:
     """A float64 copy of the model's tensors (the model given may be float32)."""
     changes = {}
@@ -210,7 +218,6 @@ class Fitter:
 
     @config.setter
     def config(self, value: FitConfig) -> None:
-        self._given_config = value
         self._config = value.for_prior(self.pose_prior)
 
     @property
@@ -261,6 +268,7 @@ class Fitter:
         root = out.joints[0, 0].numpy()
         ls, rs, lh, rh = (rest[i] for i in torso_rows)
         mid_sh, mid_hip = 0.5 * (ls + rs), 0.5 * (lh + rh)
+        shoulders, hips, height = torso_measures(rest[torso_rows])
 
         # which joints the E_B / E_H keypoints can see: finite differences at a generic pose
         body_joints = self._visible_joints(regressor, body_rows)
@@ -279,8 +287,7 @@ class Fitter:
             head_rows_t=long(head_rows), end_rows_t=long(end_rows), torso_rows_t=long(torso_rows),
             body_free=long(sorted(body_free)), head_free=long(head_free),
             rest_keypoints=rest, rest_root=root, rest_torso_centre=0.5 * (mid_sh + mid_hip),
-            shoulder_width=float(np.linalg.norm(ls - rs)), hip_width=float(np.linalg.norm(lh - rh)),
-            torso_height=float(np.linalg.norm(mid_sh - mid_hip)))
+            shoulder_width=float(shoulders), hip_width=float(hips), torso_height=float(height))
 
     def _visible_joints(self, regressor: torch.Tensor, rows: list[int]) -> list[int]:
         """SMPL joints (1..23) whose rotation moves any of the keypoint ``rows``."""
@@ -408,9 +415,10 @@ class Fitter:
                                      torch.as_tensor(begin.depth), body_cfg)
         timing["torso"] = (time.perf_counter() - t0) * 1e3
         rows = S.Candidates(n, owner, params, targets, used)
-        if begin.anchor is not None:
+        anchor_weights = None
+        if begin.anchor is not None:     # rows.anchor follows the rows as candidates are dropped
             rows.anchor = torch.as_tensor(begin.anchor)
-        anchor_weights = I.anchor_weights(cfg)
+            anchor_weights = I.anchor_weights(cfg)
         pending_e_o = {b for b in range(n) if alt[b] and by_e_o[b]}
         pending_total = {b for b in range(n) if alt[b] and not by_e_o[b]}
         # stage 3, with the MFPM orientation decision after `flip_test_after_steps` steps
@@ -472,10 +480,8 @@ class Fitter:
         pose = torch.as_tensor(self.neutral_pose_np).expand(len(people), -1)
         out = self.forward(betas, zero, pose, zero)
         rest = (info.regressor[info.torso_rows_t] @ torch.cat([out.joints, out.landmarks], 1))
-        ls, rs, lh, rh = (rest[:, i].numpy() for i in range(4))
-        height = np.linalg.norm(0.5 * (ls + rs) - 0.5 * (lh + rh), axis=-1)
-        own = np.stack([np.linalg.norm(ls - rs, axis=-1) / info.shoulder_width,
-                        np.linalg.norm(lh - rh, axis=-1) / info.hip_width], -1) \
+        shoulders, hips, height = torso_measures(rest.numpy())                     # (m,) each
+        own = np.stack([shoulders / info.shoulder_width, hips / info.hip_width], -1) \
             / (height / info.torso_height)[:, None]                      # (m,2) vs the mean
         ratios = width_ratios[people] / own
         side = np.where(np.isnan(ratios), True, ratios < self.config.side_on_ratio).all(-1)
