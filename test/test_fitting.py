@@ -220,3 +220,49 @@ def test_camera_convention_and_projection():
     np.testing.assert_allclose(uv[0].numpy(), [[320.0, 240.0], [570.0, 115.0]])
     np.testing.assert_allclose(cam.project(points.numpy()), uv.numpy())
     assert Camera.from_image(300, 400).fx == pytest.approx(500.0)   # image diagonal
+
+
+@pytest.mark.parametrize("optimizer", ["lbfgs", "adam"])
+def test_gradient_optimizers_fit_too(model, optimizer):
+    """The gradient solvers (kept to compare with LM) differentiate the energy inside the
+    fitter's no-autograd region: each must still fit. Measured on this noise-free frontal
+    frame with the ranges prior: PA-MPJPE L-BFGS 29 mm, Adam 17 mm (LM 5 mm; the budgets of
+    FitConfig leave the gradient solvers short of LM's minimum); bound 45 mm (1.5x)."""
+    fitter = Fitter(model, FitConfig(optimizer=optimizer), pose_prior="ranges")
+    truth = person_params(FRONT_POSE, betas=FRONT_BETAS, distance=3.0)
+    result = fitter.fit(detections(truth)[None], "body25", CAMERA)[0]
+    assert result.fitted, result.reason
+    error = pa_mpjpe(result.joints3d, keypoints_3d(truth), joints=BODY_JOINTS)
+    assert error < 45.0, f"{optimizer}: PA-MPJPE {error:.1f} mm"
+
+
+def test_reported_energy_is_the_energy_at_the_reported_parameters(fitter):
+    """FitResult.energy of cold and warm fits equals the stage energy evaluated afresh at the
+    returned parameters (the fitter reuses the solver's last evaluation when it has one: it
+    must never report a stale one)."""
+    from mfpm_ros.fitting import stages as S
+    from mfpm_ros.fitting.objective import FrameTargets, TermsAt
+    truth = person_params(WALK_POSE, distance=4.0)
+    frames = [detections(truth, noise_px=2.0, seed=s)[None] for s in range(3)]
+    from mfpm_ros.fitting.tracker import predicted
+    info = fitter.layout_info("body25")
+    tracker = Tracker(fitter, TrackerConfig())
+    for k, keypoints in enumerate(frames):
+        stamp = k * 33_333_333
+        track = next(iter(tracker.tracks.values()), None)
+        start = None if track is None else \
+            predicted(track, stamp, tracker.config.velocity_gain).params()      # the warm start
+        result = tracker.step(stamp, keypoints, "body25", CAMERA, ["1"])[0]
+        assert result.fitted, result.reason
+        target, weight = fitter._clean(keypoints, CAMERA)
+        terms = TermsAt(fitter, info, CAMERA, FrameTargets(torch.as_tensor(target),
+                                                           torch.as_tensor(weight)),
+                        torch.as_tensor(result.params())[None, None])
+        if start is not None and "torso" not in result.iterations:
+            energy = S.warm_energy(terms, fitter.config, torch.as_tensor(start)[None], head=True)
+        else:
+            energy = S.final_energy(terms, fitter.config, head=True)
+        for name, value in energy.terms().items():
+            assert result.energy[name] == pytest.approx(float(value[0, 0]), rel=1e-9, abs=1e-12), name
+        assert result.energy["total"] == pytest.approx(float(energy.total()[0, 0]), rel=1e-9)
+    assert sum("torso" not in r for r in [result.iterations]) == 1      # the last one was warm

@@ -95,8 +95,9 @@ def compare(variants: Sequence[Variant], settings: Sequence[str], plan: BenchPla
     torch.set_num_threads(1)
     real = load_real_motion(corpus) if REAL in settings else None
     model = load_body_model()
-    presets = {"smplify": FitConfig.smplify, "mfpm_no_head": FitConfig.mfpm_no_head,
-               "mfpm": FitConfig, "mfpm_tracking": FitConfig}
+    presets = {"lifter_only": FitConfig.lifter_only, "smplify": FitConfig.smplify,
+               "mfpm_no_head": FitConfig.mfpm_no_head, "mfpm": FitConfig,
+               "mfpm_init_torso": lambda: FitConfig(init="torso"), "mfpm_tracking": FitConfig}
     fitters = {}
     for v in variants:
         for m in methods:

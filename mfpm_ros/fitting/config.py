@@ -92,6 +92,8 @@ class FitConfig:
     # depth, the lifter's answer to that is the better guess [measured]
     lifter_anchor_pose_weight: float = 10.0
     lifter_anchor_shape_weight: float = 20.0
+    # the same pull in the head stage
+    lifter_anchor_head: bool = False
     # the orientation test (E_o, side-on people) after this many body steps: the lifted limbs are
     # already posed, as HMR's are in the paper [measured]
     lifter_flip_test_after_steps: int = 0

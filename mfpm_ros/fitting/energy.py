@@ -100,6 +100,9 @@ class Energy:
 
     def __init__(self, blocks: dict[str, Tensor] | None = None,
                  jacobians: dict[str, Tensor] | None = None) -> None:
+        unknown = set(blocks or {}) - set(self.ORDER)
+        if unknown:     # a block missing from ORDER would silently drop out of the residuals
+            raise ValueError(f"unknown energy term(s) {sorted(unknown)}: add them to Energy.ORDER")
         self.blocks = dict(blocks or {})
         self.jacobians = dict(jacobians or {})
 

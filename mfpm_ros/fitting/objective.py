@@ -295,6 +295,22 @@ class Objective:
         self.base0[:, free] = 0.0
         self.select = torch.zeros(len(free), NUM_PARAMS, dtype=base.dtype)
         self.select[torch.arange(len(free)), free] = 1.0
+        # the last two evaluations of all rows at one point (the solver's last accepted point
+        # and its last trial): the fitter reports the energy at the solution without a rerun
+        self._seen: list[tuple[Tensor, Energy]] = []
+
+    def _keep(self, p: Tensor, idx: Tensor | None, energy: Energy) -> Energy:
+        if idx is None and p.shape[0] == 1:
+            self._seen = [*self._seen[-1:], (p[0], energy)]
+        return energy
+
+    def energy_at(self, params: Tensor) -> Energy | None:
+        """The energy (blocks (1, B, m)) this objective evaluated at exactly ``params`` (B, 85)
+        among its last two evaluations, else None."""
+        for seen, energy in reversed(self._seen):
+            if seen.shape == params.shape and torch.equal(seen, params):
+                return energy
+        return None
 
     def max_step(self, config) -> Tensor:
         """(n,) largest change per LM step of each free parameter: rotations and betas are
@@ -324,12 +340,13 @@ class Objective:
 
     def __call__(self, x: Tensor, idx: Tensor | None) -> Tensor:
         """x (S, Ba, n) -> residuals (S, Ba, M)."""
-        terms = TermsAt(self.f, self.info, self.camera, self.targets, self.params(x, idx), idx)
-        return self.energy(terms).residuals()
+        p = self.params(x, idx)
+        terms = TermsAt(self.f, self.info, self.camera, self.targets, p, idx)
+        return self._keep(p, idx, self.energy(terms)).residuals()
 
     def jacobian(self, x: Tensor, idx: Tensor | None) -> tuple[Tensor, Tensor]:
         """x (Ba, n) -> residuals (Ba, M) and their exact Jacobian (Ba, M, n)."""
-        terms = TermsAt(self.f, self.info, self.camera, self.targets,
-                        self.params(x.unsqueeze(0), idx), idx, free=self.free)
-        energy = self.energy(terms)
+        p = self.params(x.unsqueeze(0), idx)
+        terms = TermsAt(self.f, self.info, self.camera, self.targets, p, idx, free=self.free)
+        energy = self._keep(p, idx, self.energy(terms))
         return energy.residuals()[0], energy.jacobian()[0]

@@ -160,9 +160,11 @@ def gradient_solve(fun: ResidualFn, x0: Tensor, iterations: int, *, method: str 
     evaluations = [0]
 
     def energy() -> Tensor:
-        r = fun(x.unsqueeze(0), None)[0]
-        evaluations[0] += 1
-        return (r * r).sum()
+        # the fitter runs under no_grad (LM needs no autograd); these solvers do
+        with torch.enable_grad():
+            r = fun(x.unsqueeze(0), None)[0]
+            evaluations[0] += 1
+            return (r * r).sum()
 
     if method == "lbfgs":
         opt = torch.optim.LBFGS([x], lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe",

@@ -353,33 +353,41 @@ class Candidates:
 
 # --- stage 4 ----------------------------------------------------------------------------------
 
-def head_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, config: FitConfig):
+def head_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, config: FitConfig,
+               anchor: tuple[Tensor, Tensor] | None = None):
     """Stage 4: E_H over the head points, moving the neck and head joints only (the final pose
     prior weight keeps them near neutral, the ranges bound them), then
-    ``config.head_refine_iterations`` of everything with E_B + E_H + the final priors."""
+    ``config.head_refine_iterations`` of everything with E_B + E_H + the final priors.
+    Returns (params, iterations, the refinement's objective when its energy is the final
+    energy, else None). ``anchor``: the body stage's pull towards the lifted start, kept in both parts (without it
+    the refinement walks the whole body away from the start the body stage held it near)."""
+    pull = (lambda t: t.E_temporal(*anchor)) if anchor is not None else (lambda t: Energy())
     objective = Objective(fitter, info, camera, targets, params, info.head_free,
-                          lambda t: head_energy(t, config))
+                          lambda t: head_energy(t, config) + pull(t))
     x, _, used, _ = solve(objective, params[:, info.head_free], config.head_iterations, config)
     out = params.clone()
     out[:, info.head_free] = x
+    final = None
     if config.head_refine_iterations > 0:
         # then the whole body with E_B + E_H together, briefly: the head points also inform
         # the neck, shoulders and the body's turn (the paper's Table 2: the head term lowers the
         # error of the whole body, not just of the head)
         free = torch.unique(torch.cat([info.body_free, info.head_free]))
         objective = Objective(fitter, info, camera, targets, out, free,
-                              lambda t: final_energy(t, config, head=True))
+                              lambda t: final_energy(t, config, head=True) + pull(t))
         x, _, more, _ = solve(objective, out[:, free], config.head_refine_iterations, config)
         out[:, free] = x
         used = used + more
-    return out, used
+        final = objective if anchor is None else None
+    return out, used, final
 
 
 # --- warm start -------------------------------------------------------------------------------
 
 def warm_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, config: FitConfig):
     """Tracking: only the final stage (body + head, final weights) from the previous frame's
-    fit, a few iterations, plus temporal smoothness towards that fit."""
+    fit, a few iterations, plus temporal smoothness towards that fit. Returns (params,
+    iterations, the objective)."""
     head = config.use_head_term and len(info.head_rows_t) > 0
     free = torch.unique(torch.cat([info.body_free, info.head_free])) if head else info.body_free
     previous = params.clone()
@@ -388,4 +396,4 @@ def warm_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, conf
     x, _, used, _ = solve(objective, params[:, free], config.warm_iterations, config)
     out = params.clone()
     out[:, free] = x
-    return out, used
+    return out, used, objective
