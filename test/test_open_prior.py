@@ -81,7 +81,7 @@ def test_bad_prior_files_name_the_file(tmp_path):
     obj = tmp_path / "object.npz"
     np.savez(obj, means=np.array([{"x": 1}], dtype=object), covars=base["covars"],
              weights=base["weights"])
-    with pytest.raises(ModelFileError, match=r"object\.npz: not a plain array file"):
+    with pytest.raises(ModelFileError, match=r"object\.npz: array 'means' is a pickled Python object; refused"):
         Pr.load_gmm(obj)
     (tmp_path / "junk.npz").write_bytes(b"not a zip file at all")
     with pytest.raises(ModelFileError, match=r"junk\.npz: not a readable \.npz"):

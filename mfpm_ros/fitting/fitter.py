@@ -429,14 +429,15 @@ class Fitter:
         steps = len(body_cfg.pose_prior_weights)
         decide_at = min(max(body_cfg.flip_test_after_steps, 0), steps)
         for step in range(steps + 1):
+            if pending_e_o and decide_at == step and cfg.side_on_fitted_shape:
+                # people not side-on for the shape fitted so far get both orientations fitted
+                # to the end instead (decided by the total energy)
+                own = self._not_side_on_for_own_shape(info, rows, pending_e_o,
+                                                      start.width_ratios[good])
+                pending_e_o -= own
+                pending_total |= own
             if pending_e_o and decide_at == step:
                 t2 = time.perf_counter()
-                if cfg.side_on_fitted_shape:
-                    own = self._not_side_on_for_own_shape(info, rows, pending_e_o,
-                                                          start.width_ratios[good])
-                    pending_e_o -= own
-                    pending_total |= own
-            if pending_e_o and decide_at == step:
                 score = S.orientation_energy(self, info, camera, rows.targets, rows.params)
                 no_ends = rows.targets.weight[:, info.end_rows_t].sum(-1) <= 0
                 if bool(no_ends.any()):

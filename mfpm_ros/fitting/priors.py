@@ -28,6 +28,7 @@ from torch import Tensor
 from mfpm_ros import DATA_DIR
 from mfpm_ros.files import input_file_problem
 from mfpm_ros.model.body_model import SMPL_JOINT_NAMES, BodyModel, ModelFileError
+from mfpm_ros.model.npz_file import read_npz
 from mfpm_ros.model.safe_pickle import safe_load_pickle
 
 NUM_BODY_POSE = 69
@@ -204,19 +205,6 @@ def pose_prior_path(pose_prior: str, gmm_path: str | Path | None = None) -> Path
     return OPEN_POSE_PRIOR if pose_prior == "open" else None
 
 
-def _read_gmm_npz(path: Path) -> dict:
-    import zipfile
-    if not zipfile.is_zipfile(path):
-        raise ModelFileError(f"{path}: not a readable .npz file (not a zip archive)")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
-    except ValueError as e:           # object arrays: a pickle inside, refused
-        raise ModelFileError(f"{path}: not a plain array file ({e})") from None
-    except (OSError, EOFError) as e:
-        raise ModelFileError(f"{path}: not a readable .npz file ({e})") from None
-
-
 def load_gmm(path: str | Path) -> GMMPrior:
     """Load a pose mixture in SMPLify's ``gmm_08.pkl`` layout: ``means`` (K,69), ``covars``
     (K,69,69), ``weights`` (K,), from a ``.pkl`` (SMPLify's file, through the restricted
@@ -229,7 +217,8 @@ def load_gmm(path: str | Path) -> GMMPrior:
     problem = input_file_problem(path, "GMM file")
     if problem:
         raise ModelFileError(f"{path}: {problem}")
-    data = _read_gmm_npz(path) if path.suffix == ".npz" else safe_load_pickle(path)
+    data = read_npz(path, kind="GMM file", what="mixture arrays") if path.suffix == ".npz" \
+        else safe_load_pickle(path)
     if not isinstance(data, dict):
         raise ModelFileError(f"{path}: a GMM file holds a dict of arrays, not {type(data).__name__}")
     missing = [k for k in ("means", "covars", "weights") if k not in data]
