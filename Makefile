@@ -36,11 +36,10 @@ open-model: venv
 # The learned initial pose (mfpm_ros/lifter), trained on the CPU from the retargeted CMU corpus's
 # train subjects (out/mocap/cmu_retargeted.npz, see pose-prior): fixed seeds, one thread, the
 # batches made in the trainer's own process (--workers 0; the batches are the same with data
-# processes, each batch is seeded by its number). The shipped weights are these 5000 steps
-# (about an hour on one shared core); LIFTER_STEPS=10000 is the longer run the schedule was
-# designed for. Prints the loss curve, draws docs/lifter/training.png, writes
-# mfpm_ros/data/open_lifter.npz.
-LIFTER_STEPS ?= 5000
+# processes, each batch is seeded by its number). The shipped weights are these 10000 steps,
+# the schedule's full length (40 min on one quiet core, 2026-12-16). Prints the loss curve,
+# draws docs/lifter/training.png, writes mfpm_ros/data/open_lifter.npz.
+LIFTER_STEPS ?= 10000
 lifter: venv out/mocap/cmu_retargeted.npz
 	OMP_NUM_THREADS=1 $(PY) -m mfpm_ros.lifter.training.train --data mocap --corpus out/mocap/cmu_retargeted.npz --steps $(LIFTER_STEPS) --eval-every 250 --workers 0 --out mfpm_ros/data/open_lifter.npz --png docs/lifter/training.png
 

@@ -373,23 +373,41 @@ def build_markers_cdr(results, stamp_ns: int, frame_id: str, faces, lifetime_s: 
 # ---------------------------------------------------------------------------------------------
 # Joints, SMPL parameters, diagnostics.
 
+def _joint_poses(results) -> np.ndarray:
+    """(P*25, 7) float64 [x, y, z, qx, qy, qz, qw] of the publishable people, person-major."""
+    people = publishable(results)
+    if not people:
+        return np.zeros((0, 7))
+    positions = np.concatenate([np.asarray(r.joints3d, dtype=np.float64) for r in people])
+    rotations = np.concatenate([np.asarray(r.joint_rotations, dtype=np.float64).reshape(-1, 3, 3)
+                                for r in people])
+    poses = np.concatenate([positions, rotations_to_quaternions(rotations)], axis=1)
+    assert np.isfinite(poses).all(), "non-finite joint"
+    return poses
+
+
 def build_joints(results, stamp_ns: int, frame_id: str) -> PoseArray:
     """geometry_msgs/PoseArray: P*25 poses, person-major (publishable people in order), BODY_25
     order; position = joint in metres in the input's frame, orientation = the joint's global
     rotation as a unit quaternion (x, y, z, w)."""
-    people = publishable(results)
-    if people:
-        positions = np.concatenate([np.asarray(r.joints3d, dtype=np.float64) for r in people])
-        rotations = np.concatenate([np.asarray(r.joint_rotations, dtype=np.float64).reshape(-1, 3, 3)
-                                    for r in people])
-        quaternions = rotations_to_quaternions(rotations)
-    else:
-        positions, quaternions = np.zeros((0, 3)), np.zeros((0, 4))
-    assert np.isfinite(positions).all() and np.isfinite(quaternions).all(), "non-finite joint"
     poses = [Pose(position=Point(x=px, y=py, z=pz),
                   orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))
-             for (px, py, pz), (qx, qy, qz, qw) in zip(positions.tolist(), quaternions.tolist())]
+             for px, py, pz, qx, qy, qz, qw in _joint_poses(results).tolist()]
     return PoseArray(header=_header(stamp_ns, frame_id), poses=poses)
+
+
+def build_joints_cdr(results, stamp_ns: int, frame_id: str) -> bytes:
+    """build_joints' message serialised to CDR without creating a message object (the node
+    and mfpm_replay publish these bytes: the objects cost more than the rest of the output)."""
+    sec, nanosec = _stamp(stamp_ns)
+    poses = _joint_poses(results)
+    cdr = CdrWriter()
+    cdr.int32(sec)
+    cdr.uint32(nanosec)
+    cdr.string(str(frame_id))
+    cdr.uint32(len(poses))                 # Pose = Point (3 doubles) + Quaternion (4 doubles)
+    cdr.primitives("f8", 8, poses.reshape(-1))
+    return cdr.getvalue()
 
 
 def smpl_vector(result) -> np.ndarray:

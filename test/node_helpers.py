@@ -105,7 +105,11 @@ def nan_float32_message():
 # Outputs
 
 def joints_array(msg) -> np.ndarray:
-    """PoseArray -> (P, 25, 3) metres."""
+    """PoseArray (or its CDR bytes, as the pipeline returns it) -> (P, 25, 3) metres."""
+    if isinstance(msg, bytes):
+        from geometry_msgs.msg import PoseArray
+        from rclpy.serialization import deserialize_message
+        msg = deserialize_message(msg, PoseArray)
     points = np.array([[p.position.x, p.position.y, p.position.z] for p in msg.poses])
     return points.reshape(-1, 25, 3)
 

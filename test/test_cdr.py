@@ -104,3 +104,14 @@ def test_numeric_sequences_from_arrays_and_lists_agree():
 def test_not_a_message_is_refused():
     with pytest.raises(TypeError):
         serialize_message({"data": 1})
+
+
+@pytest.mark.parametrize("people", [PEOPLE, PEOPLE[:1], []])
+@pytest.mark.parametrize("frame_id", ["camera_optical_frame", "c", "cam1234"])
+def test_joints_cdr_equals_the_serialised_message(people, frame_id):
+    """The node publishes build_joints_cdr's bytes: they must be build_joints' message exactly
+    (frame ids of several lengths move the doubles' alignment)."""
+    stamp = 1_700_000_000_123_456_789
+    ours = outputs.build_joints_cdr(people, stamp, frame_id)
+    assert ours == serialize_message(outputs.build_joints(people, stamp, frame_id))
+    assert deserialize_message(ours, PoseArray) == outputs.build_joints(people, stamp, frame_id)

@@ -26,11 +26,11 @@ WINDOWS = (("02_01", 1.0), ("02_03", 0.5), ("02_05", 2.0), ("13_18", 10.0))
 WINDOW_S = 1.0
 FRAMES = 24
 
-# Measured with the committed weights (CMU, 5000 steps) on these 24 frames, 2026-12-16, with
-# the open prior of h/mocap f82aea7: lifter_only 67.6, mfpm from the lifter 65.4, mfpm from
-# the torso 103.4 mm (with the earlier prior: 67.6 / 76.1 / 98.3). Bounds: 1.5x.
-LIFTER_ONLY_MEASURED_MM = 67.6
-MFPM_MEASURED_MM = 65.4
+# Measured with the committed weights (CMU, 10,000 steps) on these 24 frames, 2026-12-16, with
+# the shipped open prior: lifter_only 66.9, mfpm from the lifter 61.7, mfpm from the torso
+# 101.2 mm (the 5,000-step weights: 67.6 / 65.4 / 103.4). Bounds: 1.5x.
+LIFTER_ONLY_MEASURED_MM = 66.9
+MFPM_MEASURED_MM = 61.7
 
 
 @pytest.fixture(scope="module")

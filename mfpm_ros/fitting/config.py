@@ -92,7 +92,11 @@ class FitConfig:
     # depth, the lifter's answer to that is the better guess [measured]
     lifter_anchor_pose_weight: float = 10.0
     lifter_anchor_shape_weight: float = 20.0
-    # the same pull in the head stage
+    # the same pull in the head stage too: without it the head stage's refinement of the whole
+    # body walks away from the lifted start. A trade, so off [measured, quick benchmark frames
+    # of seed 1, the real-motion frames from the *train* subjects: real motion 59.3 -> 53.0 mm,
+    # head error 22.7 -> 19.4 deg; but same-model 63.0 -> 65.8, mismatch 71.4 -> 73.2 mm, and a
+    # noise-free frontal straight pose 5 -> 31 mm (the bent lifted legs stay bent)]
     lifter_anchor_head: bool = False
     # the orientation test (E_o, side-on people) after this many body steps: the lifted limbs are
     # already posed, as HMR's are in the paper [measured]
@@ -229,8 +233,11 @@ class FitConfig:
 
     # --- warm start (tracking) ----------------------------------------------------------------------
     # final stage (body + head) iterations from the track's predicted pose [measured on 22
-    # 2-second 30 Hz clips: 3 -> 2 costs 0.1 mm PA-MPJPE with the constant-velocity start]
-    warm_iterations: int = 2
+    # 2-second 30 Hz clips: 3 -> 2 costs 0.1 mm PA-MPJPE with the constant-velocity start;
+    # 2 -> 1 on the quick benchmark's tracking (seed 1): same-model 60.9 -> 60.5, mismatch
+    # 69.4 -> 69.7, real motion 62.0 -> 62.3 mm, and a warm fit takes one Jacobian instead of
+    # two (p50 24-35 -> 12-16 ms, one thread)]
+    warm_iterations: int = 1
     # Temporal smoothness: residual weight per radian of frame-to-frame change of the pose and
     # the global orientation, per unit of beta, per metre of translation. [measured on 30 Hz
     # synthetic sequences: pose/transl weight 20 -> 5 lowered the tracked PA-MPJPE from 65 to

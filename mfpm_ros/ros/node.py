@@ -302,7 +302,7 @@ class MfpmNode(Node):
         # Joints first: they are what planners wait for; the markers (maybe a mesh) are bigger.
         # Published as CDR bytes with zeroed padding (rclpy would leave it uninitialised), so a
         # recording of the node is as reproducible as mfpm_replay's output.
-        self._joints_pub.publish(serialize_message(output.joints))
+        self._joints_pub.publish(output.joints)
         self._smpl_pub.publish(serialize_message(output.smpl))
         self._markers_pub.publish(output.markers)
 

@@ -139,7 +139,7 @@ class FrameOutput:
     frame_id: str
     results: list
     markers: bytes        # visualization_msgs/MarkerArray as CDR: publish or record as is
-    joints: Any           # geometry_msgs/PoseArray
+    joints: bytes         # geometry_msgs/PoseArray as CDR, likewise
     smpl: Any             # std_msgs/Float32MultiArray
     fit_ms: float
 
@@ -288,7 +288,7 @@ class Pipeline:
                                             drop_mesh=not (s.publish_mesh and s.mesh_rate_hz > 0))
         return FrameOutput(stamp_ns=stamp_ns, frame_id=frame_id, results=results,
                            markers=markers,
-                           joints=outputs.build_joints(results, stamp_ns, frame_id),
+                           joints=outputs.build_joints_cdr(results, stamp_ns, frame_id),
                            smpl=outputs.build_smpl(results), fit_ms=fit_ms)
 
     def _limit_people(self, keypoints: np.ndarray, track_ids):
