@@ -205,8 +205,10 @@ def test_replay_on_a_local_ray_instance(bag_dir, tmp_path):
 def test_sigint_leaves_no_partial_output_and_no_worker(tmp_path):
     bags = tmp_path / "bags"
     bags.mkdir()
+    # long enough that the interrupt lands mid-work on a busy machine too (with 4 s bags all
+    # three were once done before the test saw a worker writing)
     for i in range(3):
-        make_bag(str(bags / f"long{i}.mcap"), sequence="demo", seconds=4.0, seed=i)
+        make_bag(str(bags / f"long{i}.mcap"), sequence="demo", seconds=12.0, seed=i)
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "mfpm_ros.bags.replay", str(bags), "-o",
                              str(out), "--jobs", "2"], cwd=REPO, stdout=subprocess.PIPE,

@@ -219,7 +219,12 @@ class Bench:
             if delay > 0:
                 time.sleep(delay)
         publish_end = time.monotonic()
-        self.wait(lambda: self.received() >= first + count, 120, "the steady run's frames")
+        # A node slower than the input has a backlog to work off: wait for it at the rate it
+        # has been delivering (plus two minutes), so its latency is measured, not a timeout.
+        delivered = max(self.received() - first, 1)
+        backlog_s = (count - delivered) * (publish_end - started) / delivered
+        self.wait(lambda: self.received() >= first + count, 120 + 1.2 * backlog_s,
+                  "the steady run's frames")
         rss.append((time.monotonic() - started, self.rss_mb()))
         time.sleep(1.5)                                   # one more /diagnostics report
         report = dict(self.node_report)
