@@ -10,9 +10,9 @@ ROS_SOURCE ?= pip
 endif
 STAMP := $(VENV)/.mfpm-installed
 # Two workers, one test file each at a time (a file's nodes are started once per module): the
-# suite waits on node processes and DDS as much as it computes. Measured on 2 cores: 502 tests
-# in 13.9 min with -n 2 (a benchmark running beside it), against 20.5 min for the 466 tests
-# of the previous CI run in one process. PYTEST_ARGS= runs it in one process.
+# suite waits on node processes and DDS as much as it computes. Measured on 2 cores: 514 tests
+# in 11.5 min with -n 2 on a quiet machine (2026-12-16; 502 in 13.9 min with a benchmark
+# beside it), against 20.5 min for 466 tests in one process. PYTEST_ARGS= runs it in one process.
 PYTEST_ARGS ?= -n 2 --dist loadfile -rfE
 
 .PHONY: venv test demo bench bench-quick bench-bodies open-model pose-prior lifter node-bench soak clean
