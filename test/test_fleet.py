@@ -205,15 +205,16 @@ def test_replay_on_a_local_ray_instance(bag_dir, tmp_path):
 def test_sigint_leaves_no_partial_output_and_no_worker(tmp_path):
     bags = tmp_path / "bags"
     bags.mkdir()
-    # long enough that the interrupt lands mid-work on a busy machine too (with 4 s bags all
-    # three were once done before the test saw a worker writing)
     for i in range(3):
-        make_bag(str(bags / f"long{i}.mcap"), sequence="demo", seconds=12.0, seed=i)
+        make_bag(str(bags / f"long{i}.mcap"), sequence="demo", seconds=4.0, seed=i)
     out = tmp_path / "out"
+    # Ctrl-C's default action for the child, as a terminal gives it: a suite started in the
+    # background of a script (`make test &`) inherits SIGINT ignored, and Python keeps that
     proc = subprocess.Popen([sys.executable, "-m", "mfpm_ros.bags.replay", str(bags), "-o",
                              str(out), "--jobs", "2"], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONPATH=str(REPO)))
+                            env=dict(os.environ, PYTHONPATH=str(REPO)),
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 300
         while not list(out.glob(".*.partial")):     # the workers are writing their outputs

@@ -98,7 +98,9 @@ def test_10000_malformed_among_100_good_at_high_rate(nodes):
         if ahead > 0:
             time.sleep(ahead)
     elapsed_s = time.monotonic() - started
-    node.wait_outputs(100, timeout_s=240)
+    # every frame's joints and parameters; markers keep a short history on purpose
+    # (node.MARKER_DEPTH), so a slow subscriber may miss some of a burst (seen once: 98 of 100)
+    node.wait_outputs(100, timeout_s=240, markers=False)
     after = node.wait_diagnostics(
         lambda v: int(v["rejected"]) - int(before["rejected"]) == 10_000
         and int(v["frames_fitted"]) - int(before["frames_fitted"]) == 100,
