@@ -100,15 +100,14 @@ class Energy:
 
     def __init__(self, blocks: dict[str, Tensor] | None = None,
                  jacobians: dict[str, Tensor] | None = None) -> None:
-        unknown = set(blocks or {}) - set(self.ORDER)
-        if unknown:     # a block missing from ORDER would silently drop out of the residuals
-            raise ValueError(f"unknown energy term(s) {sorted(unknown)}: add them to Energy.ORDER")
         self.blocks = dict(blocks or {})
         self.jacobians = dict(jacobians or {})
 
     @classmethod
     def term(cls, name: str, residuals, jacobian: Tensor | None = None) -> "Energy":
         """One term from its residuals, or from a (residuals, jacobian) pair."""
+        if name not in cls.ORDER:    # it would silently drop out of the residual vector
+            raise ValueError(f"unknown energy term {name!r}: add it to Energy.ORDER")
         if isinstance(residuals, tuple):
             residuals, jacobian = residuals
         return cls({name: residuals}, None if jacobian is None else {name: jacobian})

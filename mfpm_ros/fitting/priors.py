@@ -214,11 +214,13 @@ def load_gmm(path: str | Path) -> GMMPrior:
     missing key, wrong shape, non-finite values, covariance not positive definite).
     """
     path = Path(path).expanduser()
-    problem = input_file_problem(path, "GMM file")
-    if problem:
-        raise ModelFileError(f"{path}: {problem}")
-    data = read_npz(path, kind="GMM file", what="mixture arrays") if path.suffix == ".npz" \
-        else safe_load_pickle(path)
+    if path.suffix == ".npz":        # read_npz checks the file itself
+        data = read_npz(path, kind="GMM file", what="mixture arrays")
+    else:
+        problem = input_file_problem(path, "GMM file")
+        if problem:
+            raise ModelFileError(f"{path}: {problem}")
+        data = safe_load_pickle(path)
     if not isinstance(data, dict):
         raise ModelFileError(f"{path}: a GMM file holds a dict of arrays, not {type(data).__name__}")
     missing = [k for k in ("means", "covars", "weights") if k not in data]

@@ -359,8 +359,9 @@ def head_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, conf
     prior weight keeps them near neutral, the ranges bound them), then
     ``config.head_refine_iterations`` of everything with E_B + E_H + the final priors.
     Returns (params, iterations, the refinement's objective when its energy is the final
-    energy, else None). ``anchor``: the body stage's pull towards the lifted start, kept in both parts (without it
-    the refinement walks the whole body away from the start the body stage held it near)."""
+    energy, else None). ``anchor``: the body stage's pull towards the lifted start, kept in
+    both parts (without it the refinement walks the whole body away from the start the body
+    stage held it near)."""
     pull = (lambda t: t.E_temporal(*anchor)) if anchor is not None else (lambda t: Energy())
     objective = Objective(fitter, info, camera, targets, params, info.head_free,
                           lambda t: head_energy(t, config) + pull(t))
