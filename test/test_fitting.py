@@ -177,6 +177,39 @@ def test_tracker_warm_start_is_cheaper_and_stays_accurate(fitter):
     assert not tracker.tracks
 
 
+def test_predicted_starts_of_several_tracks_at_once(fitter):
+    """The tracker's constant-velocity start of several tracks in one batch equals each one's
+    alone, and moves a rotation about one axis on by gain x its last step."""
+    from mfpm_ros.fitting.tracker import predicted
+    gain = TrackerConfig().velocity_gain
+    tracks = []
+    for k, yaw in enumerate((10.0, 40.0, -70.0)):
+        tracker = Tracker(fitter, TrackerConfig())
+        for i in range(2):
+            truth = person_params(WALK_POSE, yaw_deg=yaw + 6.0 * i, x=0.05 * i, distance=4.0)
+            tracker.step(i * 33_333_333, detections(truth, seed=k)[None], "body25", CAMERA)
+        tracks.append(next(iter(tracker.tracks.values())))
+    stamp = 2 * 33_333_333
+    together = predicted(tracks, stamp, gain)
+    for track, start in zip(tracks, together):
+        alone = predicted([track], stamp, gain)[0]
+        np.testing.assert_allclose(start.params(), alone.params(), rtol=0, atol=1e-12)
+        last, before = track.result, track.previous
+        np.testing.assert_allclose(start.transl, last.transl + gain * (last.transl - before.transl))
+        assert start.energy["reference_per_point"] == track.reference
+    # a rotation about one axis at a constant rate: the start is gain x one step further on
+    from scipy.spatial.transform import Rotation
+    track = tracks[0]
+    import dataclasses
+    turn = lambda deg: dataclasses.replace(  # noqa: E731
+        track.result, global_orient=Rotation.from_euler("y", deg, degrees=True).as_rotvec())
+    track = dataclasses.replace(track, result=turn(20.0), previous=turn(10.0))
+    start = predicted([track], track.stamp_ns + (track.stamp_ns - track.previous_stamp_ns), gain)[0]
+    angle = Rotation.from_rotvec(start.global_orient).as_euler("yxz", degrees=True)[0]
+    assert angle == pytest.approx(20.0 + 10.0 * gain, abs=1e-9)
+    assert predicted([], stamp, gain) == []
+
+
 def test_tracker_uses_given_track_ids(fitter):
     tracker = Tracker(fitter)
     a = person_params(FRONT_POSE, x=-1.0, distance=4.0)
@@ -237,9 +270,9 @@ def test_gradient_optimizers_fit_too(model, optimizer):
 
 
 def test_reported_energy_is_the_energy_at_the_reported_parameters(fitter):
-    """FitResult.energy of cold and warm fits equals the stage energy evaluated afresh at the
-    returned parameters (the fitter reuses the solver's last evaluation when it has one: it
-    must never report a stale one)."""
+    """FitResult.energy and joints3d of cold and warm fits equal the stage energy and the
+    forward evaluated afresh at the returned parameters (the fitter reuses the solver's last
+    evaluation when it has one: it must never report a stale one)."""
     from mfpm_ros.fitting import stages as S
     from mfpm_ros.fitting.objective import FrameTargets, TermsAt
     truth = person_params(WALK_POSE, distance=4.0)
@@ -251,7 +284,7 @@ def test_reported_energy_is_the_energy_at_the_reported_parameters(fitter):
         stamp = k * 33_333_333
         track = next(iter(tracker.tracks.values()), None)
         start = None if track is None else \
-            predicted(track, stamp, tracker.config.velocity_gain).params()      # the warm start
+            predicted([track], stamp, tracker.config.velocity_gain)[0].params()      # the warm start
         result = tracker.step(stamp, keypoints, "body25", CAMERA, ["1"])[0]
         assert result.fitted, result.reason
         target, weight = fitter._clean(keypoints, CAMERA)
@@ -265,4 +298,8 @@ def test_reported_energy_is_the_energy_at_the_reported_parameters(fitter):
         for name, value in energy.terms().items():
             assert result.energy[name] == pytest.approx(float(value[0, 0]), rel=1e-9, abs=1e-12), name
         assert result.energy["total"] == pytest.approx(float(energy.total()[0, 0]), rel=1e-9)
+        # the outputs come from the solver's forward at the solution too: they must be it
+        fresh = terms.forward
+        joints25 = (fitter._output @ torch.cat([fresh.joints, fresh.landmarks], 1))[0].numpy()
+        np.testing.assert_allclose(result.joints3d, joints25, rtol=0, atol=1e-12)
     assert sum("torso" not in r for r in [result.iterations]) == 1      # the last one was warm

@@ -27,10 +27,11 @@ WINDOW_S = 1.0
 FRAMES = 24
 
 # Measured with the committed weights (CMU, 10,000 steps) on these 24 frames, 2026-12-16, with
-# the shipped open prior: lifter_only 66.9, mfpm from the lifter 61.7, mfpm from the torso
-# 101.2 mm (the 5,000-step weights: 67.6 / 65.4 / 103.4). Bounds: 1.5x.
+# the shipped open prior: lifter_only 66.9, mfpm from the lifter 68.0 with the 4-iteration cold
+# schedule (61.7 with the 18-iteration one it replaced), mfpm from the torso 101.2 mm (the
+# 5,000-step weights: 67.6 / 65.4 / 103.4). Bounds: 1.5x.
 LIFTER_ONLY_MEASURED_MM = 66.9
-MFPM_MEASURED_MM = 61.7
+MFPM_MEASURED_MM = 68.0
 
 
 @pytest.fixture(scope="module")

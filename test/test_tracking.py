@@ -24,12 +24,13 @@ BAG = Path(__file__).resolve().parents[1] / "bags" / "openpose_ros2.mcap"
 # Measured on this bag (PA-MPJPE, mean over the frames, 14 evaluation joints): the tracker with
 # the settings it had before its speed-up (finite-difference Jacobians, 3 warm iterations, the
 # full last velocity, no periodic cold check) 37.7 mm with 3 of 119 frames fitted cold; with
-# 2 warm iterations 32.7 mm with 5 (the periodic checks included); now, with 1 warm iteration
+# 2 warm iterations 32.7 mm with 5 (the periodic checks included); with 1 warm iteration
 # (half the warm fit's cost), 35.7 mm with 5 (with the default open prior it is the other way
-# round: 53.6 -> 50.4 mm). Tracking must stay no worse than before, and within 2 mm of today's
-# figure (room for a change of the optimiser, not for a lost track).
+# round: 53.6 -> 50.4 mm); now, with the 4-iteration cold schedule from the lifter, 37.0 mm
+# with 4 (open prior 50.9). Tracking must stay no worse than before, and within 2 mm of
+# today's figure (room for a change of the optimiser, not for a lost track).
 TRACKED_BEFORE_MM = 37.7
-TRACKED_NOW_MM = 35.7
+TRACKED_NOW_MM = 37.0
 BOUND_MM = 2.0
 # The tracker is checked with the ranges pose prior, the prior these figures were measured with.
 # The default open prior (learned from CMU motion, whose knees are rarely straight) bends this

@@ -81,12 +81,21 @@ class FitConfig:
     # HMR plays in the paper), placed by least squares on the keypoints; 'torso': the relaxed
     # neutral pose placed and turned by the torso's closed form (stage 1 below) [paper: HMR]
     init: str = "lifter"
-    # From the lifter the body stage anneals from SMPLify's last two steps only: the pose is
-    # already bent, and the strongly weighted first steps would pull it back to standing
-    # [measured, see README "Learned initial pose"]
-    lifter_pose_prior_weights: tuple[float, ...] = (57.4, 4.78)
-    lifter_shape_prior_weights: tuple[float, ...] = (10.0, 5.0)
-    lifter_body_iterations: tuple[int, ...] = (3, 6)
+    # From the lifter the body stage runs SMPLify's last annealing step only, three iterations,
+    # and the head stage only its refinement of everything with E_B + E_H, one iteration: the
+    # pose is already bent (the strongly weighted first steps would pull it back to standing)
+    # and a start this close needs few steps [measured on quick-benchmark frames of seeds 1
+    # and 2 with the real-motion frames from the TRAIN subjects, PA-MPJPE same-model /
+    # mismatch / proportions / real motion: with the two last steps (3, 6) iterations and the
+    # head stage's 6 + 3, 63.0 / 71.4 / 65.3 / 59.3 and 60.5 / 70.2 / 64.1 / 61.7 mm; this,
+    # 64.1 / 71.7 / 63.8 / 57.5 and 61.1 / 69.3 / 63.9 / 59.7, a quarter of the iterations;
+    # two body iterations flip 1 % of the mismatch frames; the 57.4 weight alone 80 / 84 / 78 /
+    # 69 mm]
+    lifter_pose_prior_weights: tuple[float, ...] = (4.78,)
+    lifter_shape_prior_weights: tuple[float, ...] = (5.0,)
+    lifter_body_iterations: tuple[int, ...] = (3,)
+    lifter_head_iterations: int = 0
+    lifter_head_refine_iterations: int = 1
     # ... with a pull towards the lifted pose and shape (residual weight per radian / per unit
     # beta, the form of the tracker's temporal term): the keypoints alone cannot tell a limb's
     # depth, the lifter's answer to that is the better guess [measured]
@@ -276,6 +285,9 @@ class FitConfig:
             raise ValueError(f"init must be one of {', '.join(INIT_CHOICES)}, not {self.init!r}")
         if self.jacobian not in ("exact", "finite_difference"):
             raise ValueError(f"jacobian must be 'exact' or 'finite_difference', not {self.jacobian!r}")
+        if min(self.head_iterations, self.head_refine_iterations, self.lifter_head_iterations,
+               self.lifter_head_refine_iterations) < 0:
+            raise ValueError("head iteration counts must be >= 0")
         if self.optimizer not in ("lm", "lbfgs", "adam"):
             raise ValueError(f"optimizer must be 'lm', 'lbfgs' or 'adam', not {self.optimizer!r}")
         self.pose_prior_weights = tuple(float(w) for w in self.pose_prior_weights)

@@ -471,8 +471,8 @@ class Fitter:
             t2 = time.perf_counter()
             anchor = None if rows.anchor is None or not cfg.lifter_anchor_head else \
                 (rows.anchor, anchor_weights)
-            params, iters["head"], final = S.head_stage(self, info, camera, targets, params, cfg,
-                                                        anchor)
+            params, iters["head"], final = S.head_stage(self, info, camera, targets, params,
+                                                        I.head_config(cfg), anchor)
             timing["head"] = (time.perf_counter() - t2) * 1e3
         flipped = [bool(alt[b]) for b in range(n)]
         self._finish(people, params, targets, info, camera, results, with_vertices, timing,
@@ -538,20 +538,24 @@ class Fitter:
         it has been at exactly these params)."""
         cfg = self.config
         b = params
-        out = self.forward(b[:, BETAS], b[:, ORIENT], b[:, POSE], b[:, TRANSL])   # shared below
-        terms = TermsAt(self, info, camera, targets, params.unsqueeze(0), fwd=out)
-        minimised = None if solved is None else solved.energy_at(params)
-        if minimised is None and temporal is None:
-            minimised = S.final_energy(terms, cfg, head=head)
-        elif minimised is None:
-            previous = torch.as_tensor(np.stack([r.params() for r in temporal]))
-            minimised = S.warm_energy(terms, cfg, previous, head=head)
+        seen = None if solved is None else solved.evaluation_at(params)
+        if seen is not None:
+            terms, minimised = seen
+            out = terms.forward
+        else:
+            out = self.forward(b[:, BETAS], b[:, ORIENT], b[:, POSE], b[:, TRANSL])
+            terms = TermsAt(self, info, camera, targets, params.unsqueeze(0), fwd=out)
+            if temporal is None:
+                minimised = S.final_energy(terms, cfg, head=head)
+            else:
+                previous = torch.as_tensor(np.stack([r.params() for r in temporal]))
+                minimised = S.warm_energy(terms, cfg, previous, head=head)
         energies = {name: e[0] for name, e in minimised.terms().items()}
         total = minimised.total()[0]
         if not head:           # reported, though not minimised
             energies.update({name: e[0] for name, e in terms.E_H(cfg.head_weight).terms().items()})
         points = torch.cat([out.joints, out.landmarks], 1)
-        layout_uv = terms.projected(None)[0]                                   # (B,K,2)
+        layout_uv = terms.image_points()[0]                                    # (B,K,2)
         ends = info.end_rows_t
         energies["orientation"] = E.orientation_energy(
             layout_uv[:, ends], targets.target[:, ends], targets.weight[:, ends],

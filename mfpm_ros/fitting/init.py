@@ -157,6 +157,15 @@ def body_config(config: FitConfig) -> FitConfig:
                           torso_iterations=config.lifter_torso_iterations)
 
 
+def head_config(config: FitConfig) -> FitConfig:
+    """The configuration the head stage runs with from the lifter: its own iteration counts
+    (the torso start keeps the head stage's)."""
+    if config.init != "lifter":
+        return config
+    return config.replace(head_iterations=config.lifter_head_iterations,
+                          head_refine_iterations=config.lifter_head_refine_iterations)
+
+
 def anchor_weights(config: FitConfig):
     """(85,) residual weights of the pull towards the lifted start: pose and orientation per
     radian, shape per unit beta, none on the translation (its depth is the least certain)."""

@@ -138,6 +138,11 @@ class TermsAt:
             return self._uv.index_select(2, rows)
         return self._uv[0].index_select(2, rows), self._uv[1].index_select(2, rows)
 
+    def image_points(self) -> Tensor:
+        """(S, B, K, 2) px: all keypoints of the layout in the image (without their Jacobian)."""
+        uv = self.projected(None)
+        return uv if self.free is None else uv[0]
+
     def _diagonal(self, derivative: Tensor, params) -> Tensor:
         """The Jacobian (S, B, m, n) of residuals whose i-th entry depends on parameter
         ``params[i]`` alone, with ``derivative`` (S, B, m) d r_i / d p_params[i]."""
@@ -296,20 +301,22 @@ class Objective:
         self.select = torch.zeros(len(free), NUM_PARAMS, dtype=base.dtype)
         self.select[torch.arange(len(free)), free] = 1.0
         # the last two evaluations of all rows at one point (the solver's last accepted point
-        # and its last trial): the fitter reports the energy at the solution without a rerun
-        self._seen: list[tuple[Tensor, Energy]] = []
+        # and its last trial): the fitter reports the energy at the solution, and builds its
+        # outputs from that evaluation's forward, without a rerun
+        self._seen: list[tuple[Tensor, TermsAt, Energy]] = []
 
-    def _keep(self, p: Tensor, idx: Tensor | None, energy: Energy) -> Energy:
+    def _keep(self, p: Tensor, idx: Tensor | None, terms: TermsAt) -> Energy:
+        energy = self.energy(terms)
         if idx is None and p.shape[0] == 1:
-            self._seen = [*self._seen[-1:], (p[0], energy)]
+            self._seen = [*self._seen[-1:], (p[0], terms, energy)]
         return energy
 
-    def energy_at(self, params: Tensor) -> Energy | None:
-        """The energy (blocks (1, B, m)) this objective evaluated at exactly ``params`` (B, 85)
-        among its last two evaluations, else None."""
-        for seen, energy in reversed(self._seen):
+    def evaluation_at(self, params: Tensor) -> tuple[TermsAt, Energy] | None:
+        """The terms (with their forward) and the energy (blocks (1, B, m)) this objective
+        evaluated at exactly ``params`` (B, 85) among its last two evaluations, else None."""
+        for seen, terms, energy in reversed(self._seen):
             if seen.shape == params.shape and torch.equal(seen, params):
-                return energy
+                return terms, energy
         return None
 
     def max_step(self, config) -> Tensor:
@@ -342,11 +349,11 @@ class Objective:
         """x (S, Ba, n) -> residuals (S, Ba, M)."""
         p = self.params(x, idx)
         terms = TermsAt(self.f, self.info, self.camera, self.targets, p, idx)
-        return self._keep(p, idx, self.energy(terms)).residuals()
+        return self._keep(p, idx, terms).residuals()
 
     def jacobian(self, x: Tensor, idx: Tensor | None) -> tuple[Tensor, Tensor]:
         """x (Ba, n) -> residuals (Ba, M) and their exact Jacobian (Ba, M, n)."""
         p = self.params(x.unsqueeze(0), idx)
         terms = TermsAt(self.f, self.info, self.camera, self.targets, p, idx, free=self.free)
-        energy = self._keep(p, idx, self.energy(terms))
+        energy = self._keep(p, idx, terms)
         return energy.residuals()[0], energy.jacobian()[0]

@@ -86,7 +86,8 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
         return (*out, mu) if return_damping else out
     r, jac = linearise(x, None)
     cost = (r * r).sum(-1)
-    bad = ~torch.isfinite(cost) | ~torch.isfinite(jac).all(-1).all(-1)
+    # a sum is non-finite when any entry is (inf - inf is NaN too): one reduction, not a mask
+    bad = ~torch.isfinite(cost) | ~torch.isfinite(jac.sum((1, 2)))
     cost = torch.where(bad, torch.full_like(cost, float("inf")), cost)
     nu = torch.full((batch,), REJECT_FACTOR, dtype=x.dtype)
     active = ~bad                      # a person whose start is not finite is not moved
@@ -118,14 +119,17 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
         if lo is not None:
             x_try = torch.maximum(torch.minimum(x_try, hi), lo)
             delta = x_try - xa
-        if iteration == iterations - 1:
+        last = iteration == iterations - 1
+        if last:
             # the last trial needs no Jacobian: nothing will step from it
             r_try = fun(x_try.unsqueeze(0), sel)[0]
             jac_try = ja
         else:
             r_try, jac_try = linearise(x_try, sel)
         cost_try = (r_try * r_try).sum(-1)
-        ok = (cost_try < old) & torch.isfinite(jac_try.sum((1, 2)))          # NaN < x is False
+        ok = cost_try < old                                                   # NaN < x is False
+        if not last:
+            ok &= torch.isfinite(jac_try.sum((1, 2)))
         # gain ratio (actual / predicted decrease) drives Nielsen's damping update
         predicted = -(2.0 * (delta * grad).sum(-1) + ((ja @ delta.unsqueeze(-1)).squeeze(-1) ** 2).sum(-1))
         rho = (old - cost_try) / predicted.clamp(min=1e-30)
@@ -135,7 +139,7 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
         nu_new = torch.where(ok, REJECT_FACTOR, nua * 2.0)
         x_new = torch.where(ok.view(-1, 1), x_try, xa)
         r_new = torch.where(ok.view(-1, 1), r_try, ra)
-        jac_new = torch.where(ok.view(-1, 1, 1), jac_try, ja)
+        jac_new = ja if last else torch.where(ok.view(-1, 1, 1), jac_try, ja)
         cost_new = torch.where(ok, cost_try, old)
         done = (ok & ((old - cost_try) < rel_tol * old.clamp(min=1e-30))) | (mu_new > MAX_DAMPING) \
             | (cost_new <= 1e-20)

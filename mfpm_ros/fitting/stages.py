@@ -363,11 +363,14 @@ def head_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, conf
     both parts (without it the refinement walks the whole body away from the start the body
     stage held it near)."""
     pull = (lambda t: t.E_temporal(*anchor)) if anchor is not None else (lambda t: Energy())
-    objective = Objective(fitter, info, camera, targets, params, info.head_free,
-                          lambda t: head_energy(t, config) + pull(t))
-    x, _, used, _ = solve(objective, params[:, info.head_free], config.head_iterations, config)
     out = params.clone()
-    out[:, info.head_free] = x
+    used = torch.zeros(params.shape[0], dtype=torch.long)
+    if config.head_iterations > 0:
+        objective = Objective(fitter, info, camera, targets, params, info.head_free,
+                              lambda t: head_energy(t, config) + pull(t))
+        x, _, used, _ = solve(objective, params[:, info.head_free], config.head_iterations,
+                              config)
+        out[:, info.head_free] = x
     final = None
     if config.head_refine_iterations > 0:
         # then the whole body with E_B + E_H together, briefly: the head points also inform

@@ -46,23 +46,33 @@ class _Track:
     doubtful: bool = False               # its last warm fit was doubtful
 
 
-def predicted(track: _Track, stamp_ns: int, gain: float) -> FitResult:
-    """The track's last fit moved on to ``stamp_ns`` at its last velocity times ``gain``:
+def predicted(tracks: list[_Track], stamp_ns: int, gain: float) -> list[FitResult]:
+    """Each track's last fit moved on to ``stamp_ns`` at its last velocity times ``gain``:
     each joint's rotation by its last change ``R_last (R_prev^T R_last)^a`` and the translation
     linearly, ``a = gain * dt / dt_last`` (at most 2: a long gap is not extrapolated further).
-    Shape is kept. The last fit itself when there is no velocity yet."""
-    last, before = track.result, track.previous
-    last = dataclasses.replace(last, energy={**last.energy, "reference_per_point": track.reference})
-    dt_last = track.stamp_ns - track.previous_stamp_ns
-    if before is None or gain <= 0 or dt_last <= 0:
-        return last
-    a = gain * min(max((stamp_ns - track.stamp_ns) / dt_last, 0.0), 2.0)
-    rot = lambda r: Rotation.from_rotvec(np.concatenate([r.global_orient, r.body_pose]).reshape(24, 3))  # noqa: E731
-    now, then = rot(last), rot(before)
-    step = Rotation.from_rotvec(a * (then.inv() * now).as_rotvec())
-    pose = (now * step).as_rotvec().reshape(-1)
-    return dataclasses.replace(last, global_orient=pose[:3], body_pose=pose[3:],
-                               transl=last.transl + a * (last.transl - before.transl))
+    Shape is kept. The last fit itself when there is no velocity yet. All tracks' rotations go
+    through scipy in one batch (its per-call cost is most of the work for one person)."""
+    out = [dataclasses.replace(t.result, energy={**t.result.energy,
+                                                 "reference_per_point": t.reference})
+           for t in tracks]
+    moving, fractions = [], []
+    for k, track in enumerate(tracks):
+        dt_last = track.stamp_ns - track.previous_stamp_ns
+        if track.previous is not None and gain > 0 and dt_last > 0:
+            moving.append(k)
+            fractions.append(gain * min(max((stamp_ns - track.stamp_ns) / dt_last, 0.0), 2.0))
+    if not moving:
+        return out
+    rotations = lambda r: np.concatenate([r.global_orient, r.body_pose])  # noqa: E731
+    now = Rotation.from_rotvec(np.stack([rotations(tracks[k].result) for k in moving]).reshape(-1, 3))
+    then = Rotation.from_rotvec(np.stack([rotations(tracks[k].previous) for k in moving]).reshape(-1, 3))
+    a = np.repeat(np.asarray(fractions), 24)[:, None]
+    poses = (now * Rotation.from_rotvec(a * (then.inv() * now).as_rotvec())).as_rotvec()
+    for k, a_k, pose in zip(moving, fractions, poses.reshape(len(moving), -1)):
+        last, before = tracks[k].result, tracks[k].previous
+        out[k] = dataclasses.replace(out[k], global_orient=pose[:3], body_pose=pose[3:],
+                                     transl=last.transl + a_k * (last.transl - before.transl))
+    return out
 
 
 class Tracker:
@@ -212,8 +222,12 @@ class Tracker:
         else:
             matched = self._match_by_keypoints(kp, layout) if people else []
             ids = list(matched)
-        init = [predicted(self.tracks[m], stamp_ns, cfg.velocity_gain)
-                if (m is not None and cfg.warm_start) else None for m in matched]
+        init: list[FitResult | None] = [None] * people
+        if cfg.warm_start:
+            warm = [p for p, m in enumerate(matched) if m is not None]
+            for p, start in zip(warm, predicted([self.tracks[matched[p]] for p in warm],
+                                                stamp_ns, cfg.velocity_gain)):
+                init[p] = start
         cold = [self._cold_check(self.tracks[m]) if m is not None else None for m in matched]
         results = self.fitter.fit(kp, layout, camera, init=init, cold=cold,
                                   with_vertices=with_vertices) if people else []
