@@ -177,6 +177,20 @@ def test_tracker_warm_start_is_cheaper_and_stays_accurate(fitter):
     assert not tracker.tracks
 
 
+def test_stages_with_no_iterations_are_skipped(model):
+    """A cold schedule of 0 iterations per stage is the lifted start itself (placed, oriented,
+    reported) and counts no iterations; negative counts are refused."""
+    config = FitConfig(lifter_body_iterations=(0,), lifter_head_iterations=0,
+                       lifter_head_refine_iterations=0)
+    truth = person_params(WALK_POSE, yaw_deg=30.0, distance=4.0)
+    result = Fitter(model, config).fit(detections(truth, noise_px=1.0)[None], "body25", CAMERA)[0]
+    assert result.fitted and result.iterations["body"] == 0 and result.iterations["head"] == 0
+    assert_all_finite(result)
+    assert pa_mpjpe(result.joints3d, keypoints_3d(truth), joints=BODY_JOINTS) < 100.0
+    with pytest.raises(ValueError, match="iteration"):
+        FitConfig(lifter_head_refine_iterations=-1)
+
+
 def test_predicted_starts_of_several_tracks_at_once(fitter):
     """The tracker's constant-velocity start of several tracks in one batch equals each one's
     alone, and moves a rotation about one axis on by gain x its last step."""

@@ -278,6 +278,8 @@ def body_step(fitter, info, camera, targets: FrameTargets, params: Tensor, confi
         energy = lambda t: body_energy(t, config, step)  # noqa: E731
     else:
         energy = lambda t: body_energy(t, config, step) + t.E_temporal(*anchor)  # noqa: E731
+    if config.body_iterations[step] <= 0:           # nothing to solve: not even an evaluation
+        return params, torch.zeros(params.shape[0], dtype=torch.long), damping
     objective = Objective(fitter, info, camera, targets, params, free, energy)
     x, _, used, damping = solve(objective, params[:, free], config.body_iterations[step], config,
                                 damping)
