@@ -97,21 +97,26 @@ def temporal_weights(config: FitConfig, dtype=torch.float64) -> Tensor:
 
 def solve(objective: Objective, x0: Tensor, iterations: int, config: FitConfig,
           damping: Tensor | None = None):
-    """Run the configured optimiser: (x (B,n), cost (B,), iterations used (B,), damping (B,)).
+    """Run the configured optimiser: (x (B,n), iterations used (B,), damping (B,)). With no
+    iterations: x0 as it is, without evaluating the objective (a stage a schedule leaves out).
 
     ``damping``: LM's per-person damping to start from (carried through the annealing steps,
     so a person whose landscape needed strong damping does not relearn it each step)."""
+    if iterations <= 0:
+        return x0.clone(), torch.zeros(x0.shape[0], dtype=torch.long), damping
     if config.optimizer == "lm":
         start = config.lm_initial_damping if damping is None else \
             damping.clamp(min=config.lm_initial_damping)
         lower, upper = objective.bounds()
         exact = objective.jacobian if config.jacobian == "exact" else None
-        return levenberg_marquardt(objective, x0, iterations, damping=start,
-                                   rel_tol=config.lm_rel_tol, max_step=objective.max_step(config),
-                                   lower=lower, upper=upper, return_damping=True, jacobian=exact)
+        x, _, used, damping = levenberg_marquardt(
+            objective, x0, iterations, damping=start, rel_tol=config.lm_rel_tol,
+            max_step=objective.max_step(config), lower=lower, upper=upper, return_damping=True,
+            jacobian=exact)
+        return x, used, damping
     budget = iterations * (config.lbfgs_iterations_factor if config.optimizer == "lbfgs" else 10)
     x, cost, used = gradient_solve(objective, x0, budget, method=config.optimizer, lr=config.adam_lr)
-    return x, cost, used, torch.full_like(cost, config.lm_initial_damping)
+    return x, used, torch.full_like(cost, config.lm_initial_damping)
 
 
 # --- stage 1 ----------------------------------------------------------------------------------
@@ -253,14 +258,12 @@ def torso_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, dep
     """Stage 1: global orientation + translation on the 4 torso joints (+ a weak depth prior
     towards the similar-triangles estimate, as in SMPLify's camera init). None with
     ``config.torso_iterations`` 0 (a start placed on all keypoints already)."""
-    if config.torso_iterations <= 0:
-        return params, torch.zeros(len(params), dtype=torch.long)
     free = torch.arange(ORIENT.start, ORIENT.stop).tolist() + \
         torch.arange(TRANSL.start, TRANSL.stop).tolist()
     free = torch.as_tensor(free)
     objective = Objective(fitter, info, camera, targets, params, free,
                           lambda t: torso_energy(t, config, depth))
-    x, _, used, _ = solve(objective, params[:, free], config.torso_iterations, config)
+    x, used, _ = solve(objective, params[:, free], config.torso_iterations, config)
     out = params.clone()
     out[:, free] = x
     return out, used
@@ -278,10 +281,8 @@ def body_step(fitter, info, camera, targets: FrameTargets, params: Tensor, confi
         energy = lambda t: body_energy(t, config, step)  # noqa: E731
     else:
         energy = lambda t: body_energy(t, config, step) + t.E_temporal(*anchor)  # noqa: E731
-    if config.body_iterations[step] <= 0:           # nothing to solve: not even an evaluation
-        return params, torch.zeros(params.shape[0], dtype=torch.long), damping
     objective = Objective(fitter, info, camera, targets, params, free, energy)
-    x, _, used, damping = solve(objective, params[:, free], config.body_iterations[step], config,
+    x, used, damping = solve(objective, params[:, free], config.body_iterations[step], config,
                                 damping)
     out = params.clone()
     out[:, free] = x
@@ -365,14 +366,11 @@ def head_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, conf
     both parts (without it the refinement walks the whole body away from the start the body
     stage held it near)."""
     pull = (lambda t: t.E_temporal(*anchor)) if anchor is not None else (lambda t: Energy())
+    objective = Objective(fitter, info, camera, targets, params, info.head_free,
+                          lambda t: head_energy(t, config) + pull(t))
+    x, used, _ = solve(objective, params[:, info.head_free], config.head_iterations, config)
     out = params.clone()
-    used = torch.zeros(params.shape[0], dtype=torch.long)
-    if config.head_iterations > 0:
-        objective = Objective(fitter, info, camera, targets, params, info.head_free,
-                              lambda t: head_energy(t, config) + pull(t))
-        x, _, used, _ = solve(objective, params[:, info.head_free], config.head_iterations,
-                              config)
-        out[:, info.head_free] = x
+    out[:, info.head_free] = x
     final = None
     if config.head_refine_iterations > 0:
         # then the whole body with E_B + E_H together, briefly: the head points also inform
@@ -381,7 +379,7 @@ def head_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, conf
         free = torch.unique(torch.cat([info.body_free, info.head_free]))
         objective = Objective(fitter, info, camera, targets, out, free,
                               lambda t: final_energy(t, config, head=True) + pull(t))
-        x, _, more, _ = solve(objective, out[:, free], config.head_refine_iterations, config)
+        x, more, _ = solve(objective, out[:, free], config.head_refine_iterations, config)
         out[:, free] = x
         used = used + more
         final = objective if anchor is None else None
@@ -399,7 +397,7 @@ def warm_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, conf
     previous = params.clone()
     objective = Objective(fitter, info, camera, targets, params, free,
                           lambda t: warm_energy(t, config, previous, head=head))
-    x, _, used, _ = solve(objective, params[:, free], config.warm_iterations, config)
+    x, used, _ = solve(objective, params[:, free], config.warm_iterations, config)
     out = params.clone()
     out[:, free] = x
     return out, used, objective
