@@ -305,7 +305,9 @@ class Objective:
         # outputs from that evaluation's forward, without a rerun
         self._seen: list[tuple[Tensor, TermsAt, Energy]] = []
 
-    def _keep(self, p: Tensor, idx: Tensor | None, terms: TermsAt) -> Energy:
+    def _evaluate(self, p: Tensor, idx: Tensor | None, terms: TermsAt) -> Energy:
+        """The energy of ``terms`` (at p (S, Ba, 85)); remembered when it is of all rows at one
+        point (S = 1, every person)."""
         energy = self.energy(terms)
         if idx is None and p.shape[0] == 1:
             self._seen = [*self._seen[-1:], (p[0], terms, energy)]
@@ -349,11 +351,11 @@ class Objective:
         """x (S, Ba, n) -> residuals (S, Ba, M)."""
         p = self.params(x, idx)
         terms = TermsAt(self.f, self.info, self.camera, self.targets, p, idx)
-        return self._keep(p, idx, terms).residuals()
+        return self._evaluate(p, idx, terms).residuals()
 
     def jacobian(self, x: Tensor, idx: Tensor | None) -> tuple[Tensor, Tensor]:
         """x (Ba, n) -> residuals (Ba, M) and their exact Jacobian (Ba, M, n)."""
         p = self.params(x.unsqueeze(0), idx)
         terms = TermsAt(self.f, self.info, self.camera, self.targets, p, idx, free=self.free)
-        energy = self._keep(p, idx, terms)
+        energy = self._evaluate(p, idx, terms)
         return energy.residuals()[0], energy.jacobian()[0]

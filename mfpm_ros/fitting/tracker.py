@@ -52,27 +52,28 @@ def predicted(tracks: list[_Track], stamp_ns: int, gain: float) -> list[FitResul
     linearly, ``a = gain * dt / dt_last`` (at most 2: a long gap is not extrapolated further).
     Shape is kept. The last fit itself when there is no velocity yet. All tracks' rotations go
     through scipy in one batch (its per-call cost is most of the work for one person)."""
-    out = [dataclasses.replace(t.result, energy={**t.result.energy,
-                                                 "reference_per_point": t.reference})
-           for t in tracks]
     moving, fractions = [], []
     for k, track in enumerate(tracks):
         dt_last = track.stamp_ns - track.previous_stamp_ns
         if track.previous is not None and gain > 0 and dt_last > 0:
             moving.append(k)
             fractions.append(gain * min(max((stamp_ns - track.stamp_ns) / dt_last, 0.0), 2.0))
-    if not moving:
-        return out
-    rotations = lambda r: np.concatenate([r.global_orient, r.body_pose])  # noqa: E731
-    now = Rotation.from_rotvec(np.stack([rotations(tracks[k].result) for k in moving]).reshape(-1, 3))
-    then = Rotation.from_rotvec(np.stack([rotations(tracks[k].previous) for k in moving]).reshape(-1, 3))
-    a = np.repeat(np.asarray(fractions), 24)[:, None]
-    poses = (now * Rotation.from_rotvec(a * (then.inv() * now).as_rotvec())).as_rotvec()
-    for k, a_k, pose in zip(moving, fractions, poses.reshape(len(moving), -1)):
-        last, before = tracks[k].result, tracks[k].previous
-        out[k] = dataclasses.replace(out[k], global_orient=pose[:3], body_pose=pose[3:],
-                                     transl=last.transl + a_k * (last.transl - before.transl))
-    return out
+    moved = {}
+    if moving:
+        def rotations(fits) -> Rotation:                  # (moving * 24) joint rotations
+            return Rotation.from_rotvec(np.stack([np.concatenate([r.global_orient, r.body_pose])
+                                                  for r in fits]).reshape(-1, 3))
+        now = rotations([tracks[k].result for k in moving])
+        then = rotations([tracks[k].previous for k in moving])
+        a = np.repeat(np.asarray(fractions), 24)[:, None]
+        poses = (now * Rotation.from_rotvec(a * (then.inv() * now).as_rotvec())).as_rotvec()
+        for k, a_k, pose in zip(moving, fractions, poses.reshape(len(moving), -1)):
+            last, before = tracks[k].result, tracks[k].previous
+            moved[k] = {"global_orient": pose[:3], "body_pose": pose[3:],
+                        "transl": last.transl + a_k * (last.transl - before.transl)}
+    return [dataclasses.replace(t.result, **moved.get(k, {}),
+                                energy={**t.result.energy, "reference_per_point": t.reference})
+            for k, t in enumerate(tracks)]
 
 
 class Tracker:
