@@ -34,6 +34,8 @@ mfpm:
     # Mesh markers (namespace `mesh`), at most mesh_rate_hz so the mesh never caps the joint rate.
     publish_mesh: true
     mesh_rate_hz: 10.0
+    # display: the model's coarser display mesh (open model: 8000 faces); full: all 24724.
+    mesh_resolution: display
     # Mesh opacity (1 = opaque; translucent meshes make viewers turn depth writes off).
     mesh_alpha: 1.0
     # Marker lifetime in seconds so stale bodies disappear (0 = forever).

@@ -327,6 +327,55 @@ def test_open_model_loads_by_default_and_by_name():
     assert torch.equal(by_name.v_template, model.v_template)
 
 
+def test_open_model_display_mesh_is_a_coarser_mesh_of_its_own_vertices():
+    model = load_body_model()
+    full_ids, full_faces = model.mesh("full")
+    ids, faces = model.mesh("display")
+    assert np.array_equal(full_ids, np.arange(model.surface_vertex_count))
+    assert np.array_equal(full_faces, model.faces)
+    assert faces.shape == (8000, 3) and len(ids) == 4018
+    assert np.array_equal(np.unique(faces), np.arange(len(ids)))      # every vertex drawn
+    assert ids.max() < model.surface_vertex_count                       # skin only
+    rest = model.v_template.numpy().astype(np.float64)
+
+    def area(vertices, triangles):
+        corners = vertices[triangles]
+        normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        return normals, 0.5 * np.linalg.norm(normals, axis=1)
+
+    normals, areas = area(rest[ids], faces)
+    assert areas.min() > 0                                               # no degenerate triangle
+    full_normals, full_areas = area(rest, model.faces)
+    # the same body: nearly the same surface area, and the triangles still face outwards (the
+    # winding kept), measured as the area-weighted outward normal on the rest body
+    assert abs(areas.sum() / full_areas.sum() - 1) < 0.03, areas.sum() / full_areas.sum()
+    centre = rest[full_ids].mean(axis=0)
+
+    def outwards(vertices, triangles, normals):
+        return float(np.sum(np.einsum("fi,fi->f", normals, vertices[triangles].mean(1) - centre) > 0)
+                     / len(triangles))
+
+    assert outwards(rest[ids], faces, normals) == pytest.approx(
+        outwards(rest, model.faces, full_normals), abs=0.03)
+    with pytest.raises(ValueError, match="'medium' is not one of display, full"):
+        model.mesh("medium")
+
+
+def test_display_faces_are_optional_and_checked(tmp_path):
+    arrays = synthetic_smpl_arrays(seed=21)
+    model = load_body_model(write_npz(tmp_path / "plain.npz", arrays))
+    assert model.display_faces is None
+    ids, faces = model.mesh("display")                   # no display mesh: the full one
+    assert np.array_equal(faces, model.faces) and len(ids) == model.num_vertices
+    arrays["display_faces"] = arrays["f"][:5].copy()
+    model = load_body_model(write_npz(tmp_path / "display.npz", arrays))
+    ids, faces = model.mesh("display")
+    assert np.array_equal(ids[faces], arrays["f"][:5])
+    arrays["display_faces"] = arrays["f"][:5] + len(arrays["v_template"])
+    assert "'display_faces' is empty or indexes vertices outside" in _error(
+        write_npz(tmp_path / "bad.npz", arrays))
+
+
 def test_open_model_file_needs_no_pickle():
     with np.load(open_model_path(), allow_pickle=False) as npz:
         for key in npz.files:

@@ -63,6 +63,9 @@ def _max_errors(model, batch=20, seed=0):
         expected = layer(betas=betas, global_orient=orient, body_pose=body_pose, transl=transl)
         got = fast(*inputs)
         vertices = fast.vertices(*inputs)
+        # a subset (a display mesh's vertices), pose correctives included when the model has them
+        subset = np.sort(np.random.default_rng(seed).choice(model.num_vertices, 97, replace=False))
+        subset_vertices = fast.vertices(*inputs, vertex_ids=subset)
         rotations = _reference_rotations(model, orient, body_pose, betas)
     assert isinstance(got, ForwardOutput)
     assert got.joints.shape == (batch, 24, 3) and got.rotations.shape == (batch, 24, 3, 3)
@@ -72,6 +75,7 @@ def _max_errors(model, batch=20, seed=0):
         "joints": float((got.joints - expected.joints[:, :24]).abs().max()),
         "landmarks": float((got.landmarks - landmarks).abs().max()),
         "vertices": float((vertices - expected.vertices).abs().max()),
+        "vertex_subset": float((subset_vertices - expected.vertices[:, subset]).abs().max()),
         "rotations": float((got.rotations - rotations).abs().max()),
     }
 

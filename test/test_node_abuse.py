@@ -25,8 +25,13 @@ pytestmark = pytest.mark.timeout(900)
 
 START_NS = 2_000_000_000_000
 # Resident memory growth of the overload node over ~8 s at 5x its fit rate (drop_policy latest):
-# measured +3.2 MB (666.6 -> 669.8 MB, 150 frames sent, 47 fitted); bound about twice that.
-RSS_BOUND_MB = 8.0
+# measured +3.2 MB (666.6 -> 669.8 MB, 150 frames sent, 47 fitted); +3.1 MB twice alone and
+# +8.06 MB in a clean clone's `make test`, with the other test worker on the second core (the
+# executor takes the frames later, so more of them wait in DDS's history at once, and the
+# allocator keeps the pages). What the bound guards against is a queue that keeps the frames it
+# should drop: the overload sends 3000 frames of about 8.8 KB each as Python messages (measured
+# with tracemalloc), so such a queue would grow by about 24 MB. The bound sits between the two.
+RSS_BOUND_MB = 12.0
 
 
 @pytest.fixture(scope="module")

@@ -87,6 +87,28 @@ def test_no_mesh_when_off_or_at_rate_zero():
         assert all({"joints", "skeleton"} <= {m.ns for m in markers(out)} for out in outputs)
 
 
+def test_mesh_resolution_display_and_full_draw_the_same_body():
+    # The default display mesh is the open model's 8000-face decimation: its triangles are made
+    # of the full mesh's own vertices, posed exactly as in the full mesh of the same fit.
+    seq = sequence()
+    message = pose_array_message(seq.frames[0].keypoints, 1_000, "cam")
+    meshes = {}
+    for resolution in ("display", "full"):
+        pipe = pipeline(input_type="pose_array", mesh_resolution=resolution)
+        [mesh] = [m for m in markers(pipe.process(message, 0)) if m.ns == "mesh"]
+        meshes[resolution] = np.array([[p.x, p.y, p.z] for p in mesh.points])
+        vertex_ids, faces = pipe.model.mesh(resolution)
+        assert len(mesh.points) == 3 * len(faces)
+    display_ids, _ = pipe.model.mesh("display")
+    assert len(meshes["display"]) == 3 * 8000 and len(meshes["full"]) == 3 * 24724
+    full_vertices = {tuple(v) for v in meshes["full"]}
+    display_vertices = {tuple(v) for v in meshes["display"]}
+    assert len(display_vertices) == len(display_ids)
+    assert display_vertices <= full_vertices
+    with pytest.raises(ValueError, match="mesh_resolution 'coarse'"):
+        pipeline(mesh_resolution="coarse")
+
+
 def test_max_people_keeps_the_most_confident():
     seq = sequence(people=3, view_deg=0.0)
     frame = seq.frames[0]

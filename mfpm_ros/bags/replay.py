@@ -124,6 +124,9 @@ def parser() -> argparse.ArgumentParser:
                    help="where cold fits start: the learned initial pose (default) or a neutral "
                         "pose placed by the torso")
     p.add_argument("--no-mesh", action="store_true", help="no mesh markers (joints and smpl only)")
+    p.add_argument("--mesh-resolution", choices=("display", "full"), default="display",
+                   help="mesh markers drawn with the model's display mesh (default; the open "
+                        "model's 8000 faces) or its full mesh (24724 faces)")
     p.add_argument("--copy-input", action="store_true",
                    help="also copy every message of the input bag into the output")
     p.add_argument("--camera-height", type=float, default=None, metavar="M",
@@ -157,7 +160,8 @@ def replay_options(args: argparse.Namespace) -> dict:
                 camera_info_required=args.camera_info_topic is not None, model=args.model,
                 mesh=not args.no_mesh, copy_input=args.copy_input, timing=args.with_timing,
                 camera_height_m=args.camera_height, camera_pitch_deg=args.camera_pitch,
-                pose_prior=args.pose_prior, gmm=args.gmm, init=args.init)
+                pose_prior=args.pose_prior, gmm=args.gmm, init=args.init,
+                mesh_resolution=args.mesh_resolution)
 
 
 def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
@@ -166,7 +170,7 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
            copy_input: bool = False, timing: bool = False, camera_height_m: float | None = None,
            camera_pitch_deg: float = 0.0, progress: bool = False,
            on_frame=None, reuse_model: bool = False, pose_prior: str = "open", gmm: str = "",
-           init: str = "lifter") -> ReplaySummary:
+           init: str = "lifter", mesh_resolution: str = "display") -> ReplaySummary:
     """Replays `bag_path` into `output`. Raises BagError for the input bag, ValueError for a
     bad option, ModelFileError for a bad model; nothing is left at `output` then.
 
@@ -209,7 +213,8 @@ def replay(bag_path: str, output: str, *, input_topic: str = "/keypoints",
     from mfpm_ros.ros.pipeline import Pipeline, PipelineSettings, fitter_key
 
     settings = PipelineSettings(input_type=input_type, model_path=model, publish_mesh=mesh,
-                                pose_prior=pose_prior, gmm_path=gmm, init=init)
+                                pose_prior=pose_prior, gmm_path=gmm, init=init,
+                                mesh_resolution=mesh_resolution)
     settings.validate()
     pipeline = Pipeline(settings, fitter=_FITTERS.get(fitter_key(settings)) if reuse_model
                         else None)

@@ -264,8 +264,14 @@ class FitConfig:
     # is still small; the cold refit is kept only if its energy is clearly lower [measured: on
     # 30 Hz synthetic sequences the warm fits of a bent-over person drifted to twice the cold
     # energy. Tracked PA-MPJPE over 11 sequences: 55.5 mm with ratio 1.5 / floor 1, 69 mm with
-    # 2 / 2 (a bent-over person's track drifts to 200 mm), 67.5 mm without the test].
-    warm_fallback_energy_ratio: float = 1.5
+    # 2 / 2 (a bent-over person's track drifts to 200 mm), 67.5 mm without the test. Since the
+    # lifter's start and the two-frame rule (2026-12-17, train-subject frames, benchmark seed 1,
+    # 6 clips x 6 frames per action): ratio 2 / floor 1 against 1.5 / floor 1 tracked
+    # same-model / mismatch / proportions / real motion 56.6 / 63.6 / 56.2 / 61.3 mm against
+    # 56.9 / 63.4 / 56.0 / 61.2 with 2.0 / 1.4 / 0.9 / 1.9 % of frames refitted cold against
+    # 3.3 / 2.9 / 2.4 / 3.3 %; seed 0 (4 x 2) equal or better in all four; ratio 3 lost 0.8 mm
+    # on mismatch].
+    warm_fallback_energy_ratio: float = 2.0
     warm_fallback_energy_floor: float = 1.0
     warm_replace_ratio: float = 0.7      # cold replaces warm if its energy is below this x warm
 

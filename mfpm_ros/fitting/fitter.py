@@ -184,8 +184,7 @@ class Fitter:
         self._output = keypoint_regressor(self.model64, "body25", self.landmark_names,
                                           allow_missing=True)
         self._output_rotation_joints = torch.as_tensor(keypoint_rotation_joints("body25"))
-        surface = model.surface_vertex_count
-        self._surface = surface if surface and surface > 0 else model.num_vertices
+        self._skin_vertex_ids, _ = model.mesh("full")
         # the learned initial pose (config.init == 'lifter'): a Lifter, a weights path, or None
         # for the packaged weights; loaded now when it is used (a bad file fails here, naming it)
         self._lifter = lifter
@@ -530,6 +529,14 @@ class Fitter:
         return redo, kept
 
     # outputs
+    def posed_vertices(self, params, vertex_ids: np.ndarray | None = None) -> np.ndarray:
+        """(B, M, 3) posed mesh vertices of packed parameters (B, 85) (tensor or array): the
+        skin's, or those of vertex_ids (a display mesh, `BodyModel.mesh`)."""
+        params = torch.as_tensor(params, dtype=torch.float64, device=self.device)
+        ids = self._skin_vertex_ids if vertex_ids is None else vertex_ids
+        return self.forward.vertices(params[:, BETAS], params[:, ORIENT], params[:, POSE],
+                                     params[:, TRANSL], ids).cpu().numpy()
+
     def _finish(self, ids, params, targets, info, camera, results, with_vertices, timing, iters,
                 extra, head: bool, temporal=None, solved=None) -> list[float]:
         """Fill FitResults for people ``ids`` from their final params (B,85). Returns the
@@ -574,10 +581,7 @@ class Fitter:
         total, px_err = total.tolist(), px_err.tolist()
         joints25 = (self._output @ points).numpy()
         rotations25 = out.rotations[:, self._output_rotation_joints].numpy()
-        verts = None
-        if with_vertices:
-            verts = self.forward.vertices(b[:, BETAS], b[:, ORIENT], b[:, POSE], b[:, TRANSL])
-            verts = verts[:, :self._surface].numpy()
+        verts = self.posed_vertices(b) if with_vertices else None
         p = params.numpy()
         iterations = {name: v.tolist() for name, v in iters.items()}
         for k, i in enumerate(ids):

@@ -256,8 +256,9 @@ def turned_about_vertical(params: np.ndarray, info, angle) -> np.ndarray:
 def torso_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, depth: Tensor,
                 config: FitConfig):
     """Stage 1: global orientation + translation on the 4 torso joints (+ a weak depth prior
-    towards the similar-triangles estimate, as in SMPLify's camera init). None with
-    ``config.torso_iterations`` 0 (a start placed on all keypoints already)."""
+    towards the similar-triangles estimate, as in SMPLify's camera init). With
+    ``config.torso_iterations`` 0 the start is returned as it is (a start placed on all
+    keypoints already)."""
     free = torch.arange(ORIENT.start, ORIENT.stop).tolist() + \
         torch.arange(TRANSL.start, TRANSL.stop).tolist()
     free = torch.as_tensor(free)

@@ -135,23 +135,24 @@ class Tracker:
         return 1.0
 
     def _match_by_keypoints(self, keypoints: np.ndarray, layout: str) -> list[int | None]:
-        """Hungarian matching of detections to tracks on relative 2D distance."""
+        """Hungarian matching of detections (P,K,3) to tracks on the mean 2D distance over the
+        points both have, relative to the track's 2D torso height; a pair sharing fewer than 3
+        points cannot match."""
         people = keypoints.shape[0]
         tracks = list(self.tracks.values())
         out: list[int | None] = [None] * people
         if not tracks or people == 0:
             return out
-        cost = np.full((people, len(tracks)), np.inf)
-        for p in range(people):
-            a = keypoints[p]
-            va = (a[:, 2] > 0) & np.isfinite(a).all(1)
-            for t, track in enumerate(tracks):
-                b = track.keypoints
-                both = va & (b[:, 2] > 0) & np.isfinite(b).all(1)
-                if both.sum() < 3:
-                    continue
-                d = np.linalg.norm(a[both, :2] - b[both, :2], axis=1).mean()
-                cost[p, t] = d / self._torso_height(b, layout)
+        last = np.stack([track.keypoints for track in tracks])                    # (T,K,3)
+        visible_now = (keypoints[:, :, 2] > 0) & np.isfinite(keypoints).all(-1)   # (P,K)
+        visible_then = (last[:, :, 2] > 0) & np.isfinite(last).all(-1)            # (T,K)
+        both = visible_now[:, None] & visible_then[None]                         # (P,T,K)
+        with np.errstate(invalid="ignore"):
+            distance = np.linalg.norm(keypoints[:, None, :, :2] - last[None, :, :, :2], axis=-1)
+        shared = both.sum(-1)
+        mean = np.where(both, distance, 0.0).sum(-1) / np.maximum(shared, 1)
+        heights = np.array([self._torso_height(track.keypoints, layout) for track in tracks])
+        cost = np.where(shared >= 3, mean / heights[None], np.inf)                # (P,T)
         finite = np.where(np.isfinite(cost), cost, 1e9)
         from scipy.optimize import linear_sum_assignment
         rows, cols = linear_sum_assignment(finite)

@@ -46,6 +46,7 @@ __all__ = [
 ]
 
 OPEN_MODEL = "open_body_neutral"
+MESH_RESOLUTIONS = ("display", "full")
 
 NUM_POSE_FEATURES = 9 * (NUM_JOINTS - 1)  # 207: (R - I) of joints 1..23, smplx's layout
 
@@ -94,7 +95,8 @@ _FAMILIES = {
 
 _REQUIRED = ("v_template", "shapedirs", "J_regressor", "weights", "kintree_table", "f")
 _OPTIONAL = ("posedirs", "joint_names", "landmark_names", "landmark_vertex_ids",
-             "landmark_vertex_weights", "surface_vertex_count", "model_name", *_POPULATION_ARRAYS)
+             "landmark_vertex_weights", "surface_vertex_count", "display_faces", "model_name",
+             *_POPULATION_ARRAYS)
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,6 +126,9 @@ class BodyModel:
     surface_vertex_count: int = field(default=-1)  # vertices [0, n) are skin; -1 = all
     family: str = "SMPL"                            # the file's family: SMPL, SMPL-H, SMPL-X
     shape_population: ShapePopulation | None = None
+    # A coarser mesh for viewers (F',3) int64 over a subset of the skin vertices, or None: the
+    # open model's is a quadric decimation of `faces` (open_model_build), a third the size.
+    display_faces: np.ndarray | None = None
 
     @property
     def num_vertices(self) -> int:
@@ -132,6 +137,19 @@ class BodyModel:
     @property
     def landmark_names(self) -> tuple[str, ...]:
         return tuple(self.landmarks)
+
+    def mesh(self, resolution: str = "full") -> tuple[np.ndarray, np.ndarray]:
+        """The mesh to draw: (vertex_ids (M,), faces (F,3) indexing vertex_ids). 'full' is the
+        skin (faces over vertices 0..surface-1); 'display' the model's coarser display mesh,
+        or the full one for a model without (SMPL's files)."""
+        if resolution not in MESH_RESOLUTIONS:
+            raise ValueError(f"mesh resolution '{resolution}' is not one of "
+                             f"{', '.join(MESH_RESOLUTIONS)}")
+        if resolution == "display" and self.display_faces is not None:
+            vertex_ids, faces = np.unique(self.display_faces, return_inverse=True)
+            return vertex_ids, faces.reshape(-1, 3)
+        surface = self.surface_vertex_count if self.surface_vertex_count > 0 else self.num_vertices
+        return np.arange(surface), self.faces
 
     @property
     def dtype(self) -> torch.dtype:
@@ -387,6 +405,13 @@ def _build_model(arrays: dict, path: Path, *, num_betas: int, dtype: torch.dtype
         else num_vertices
     if not 0 < surface <= num_vertices:
         raise ModelFileError(f"{path}: 'surface_vertex_count' {surface} is not in 1..{num_vertices}")
+    display_faces = None
+    if "display_faces" in arrays:
+        display_faces = _int_array(arrays, "display_faces", path, 2)
+        _expect_shape(display_faces, (display_faces.shape[0], 3), "display_faces", path)
+        if not display_faces.size or display_faces.min() < 0 or display_faces.max() >= surface:
+            raise ModelFileError(f"{path}: 'display_faces' is empty or indexes vertices outside "
+                                 f"the skin vertices 0..{surface - 1}")
     name = _text(arrays["model_name"]) if "model_name" in arrays else path.stem
 
     def tensor(value: np.ndarray) -> torch.Tensor:
@@ -408,6 +433,7 @@ def _build_model(arrays: dict, path: Path, *, num_betas: int, dtype: torch.dtype
         surface_vertex_count=surface,
         family=family.name,
         shape_population=population_from_arrays(arrays, used_betas),
+        display_faces=display_faces,
     )
 
 

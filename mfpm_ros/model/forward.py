@@ -139,7 +139,7 @@ class KeypointForward(torch.nn.Module):
         self._num_landmarks = len(names)
         self._has_posedirs = model.posedirs is not None
         self._model = model  # for vertices(): the mesh arrays stay in the model, not buffers
-        self._mesh_cache = None
+        self._mesh_cache: dict = {}
 
         def buffer(name: str, value) -> None:
             self.register_buffer(name, torch.as_tensor(value, dtype=dtype, device=device),
@@ -395,19 +395,11 @@ class KeypointForward(torch.nn.Module):
         return out, joints_jac, torch.cat([d_shape, d_rotation, d_transl], dim=-1)
 
     def vertices(self, betas: Tensor, global_orient: Tensor, body_pose: Tensor,
-                 transl: Tensor) -> Tensor:
-        """The full posed mesh (B,V,3) by linear blend skinning, same conventions as forward()."""
-        like = self._shape_dirs  # follows .to(device/dtype) of this module
-        if self._mesh_cache is None or self._mesh_cache[0].device != like.device \
-                or self._mesh_cache[0].dtype != like.dtype:
-            model = self._model
-            dirs = model.shapedirs.permute(2, 0, 1).reshape(model.num_betas, -1)  # (NB, V*3)
-            if model.posedirs is not None:
-                dirs = torch.cat([dirs, model.posedirs])
-            self._mesh_cache = tuple(t.to(like) for t in (
-                model.v_template.reshape(-1), dirs,
-                model.lbs_weights[:, self._order.tolist()].contiguous()))
-        rest_flat, dirs, weights = self._mesh_cache
+                 transl: Tensor, vertex_ids: np.ndarray | None = None) -> Tensor:
+        """The posed mesh (B,V,3) by linear blend skinning, same conventions as forward();
+        with vertex_ids (M,) only those vertices (B,M,3), each exactly as in the full mesh
+        (a display mesh skins a third of the vertices)."""
+        rest_flat, dirs, weights = self._mesh_arrays(vertex_ids)
         batch = body_pose.shape[0]
         world, rest_joints, coefficients, _, _ = self._pose(betas, global_orient, body_pose)
         rest_points = torch.addmm(rest_flat, coefficients, dirs).view(batch, -1, 3)   # (B,V,3)
@@ -418,6 +410,30 @@ class KeypointForward(torch.nn.Module):
         blended = (weights @ transforms).view(batch, -1, 3, 4)                  # (B,V,3,4)
         posed = (blended[..., :3] @ rest_points.unsqueeze(-1)).squeeze(-1) + blended[..., 3]
         return posed + transl.unsqueeze(1)
+
+    def _mesh_arrays(self, vertex_ids: np.ndarray | None) -> tuple[Tensor, Tensor, Tensor]:
+        """(rest (V*3,), blend directions (K, V*3), skinning weights (V, 24) in the transforms'
+        joint order) of all vertices or of vertex_ids, made once per vertex set, device, dtype."""
+        like = self._shape_dirs  # follows .to(device/dtype) of this module
+        key = (None if vertex_ids is None else np.asarray(vertex_ids).tobytes(), like.device,
+               like.dtype)
+        cached = self._mesh_cache.get(key)
+        if cached is None:
+            model = self._model
+            rest = model.v_template
+            dirs = model.shapedirs.permute(2, 0, 1)                                # (NB, V, 3)
+            if model.posedirs is not None:
+                dirs = torch.cat([dirs, model.posedirs.view(model.posedirs.shape[0], -1, 3)])
+            weights = model.lbs_weights[:, self._order.tolist()]
+            if vertex_ids is not None:
+                index = torch.as_tensor(np.asarray(vertex_ids, dtype=np.int64), device=rest.device)
+                rest, dirs, weights = rest[index], dirs[:, index], weights[index]
+            cached = tuple(t.to(like).contiguous() for t in (
+                rest.reshape(-1), dirs.reshape(dirs.shape[0], -1), weights))
+            if len(self._mesh_cache) >= 4:      # a node switching resolutions back and forth
+                self._mesh_cache.clear()
+            self._mesh_cache[key] = cached
+        return cached
 
 
 # --- benchmark ---------------------------------------------------------------------------

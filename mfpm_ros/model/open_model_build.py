@@ -43,6 +43,10 @@ How it is derived (see also `mfpm_ros/data/NOTICE`):
 * Surface: the eyeballs, eye and mouth cavities and tongue are removed with Anny's face
   segmentation labels; faces are Anny's triangulation. Anny has no pose correctives, so no
   `posedirs` is stored (loaders supply zeros).
+* Display mesh: `display_faces`, a quadric decimation of the skin to DISPLAY_FACES faces
+  (fast-simplification, build time only) whose vertices are kept where they are, so it is a
+  subset of the model's own vertices and skins exactly like them: the node's mesh markers, a
+  third of the bytes and of the skinning (`mesh_resolution`).
 * Landmarks (keypoints that are not joints): nose, eyes and ears are small non-negative blends of
   skin vertices fitted to Anny's own COCO keypoint regressor over many shapes of all ages (the eye
   regressor mostly weights the removed eyeballs; the fit moves it onto the surrounding eyelids).
@@ -574,6 +578,35 @@ def _foot_landmarks(rest_tpose_skin: np.ndarray, skin_vertices: np.ndarray,
     return out
 
 
+# Faces of the display mesh: a third of the skin's 24724 (8000 faces over 4018 vertices; SMPL's
+# mesh has 13776). At 6000 and 4000 the shaded torso turns visibly faceted [looked at, 2026-12-17].
+DISPLAY_FACES = 8000
+
+
+def display_faces(vertices: np.ndarray, faces: np.ndarray, target: int) -> np.ndarray:
+    """(target, 3) faces over a subset of `vertices` (V, 3): quadric edge collapses down to
+    `target` faces, each collapsed vertex replaced by the vertex it was merged into, so that
+    every remaining vertex stays an original one (the decimation library would move it)."""
+    import fast_simplification   # build time only (requirements.txt's build block)
+
+    _, _, collapses = fast_simplification.simplify(
+        np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64),
+        target_count=target, return_collapses=True)
+    survivor = np.arange(len(vertices))
+    survivor[collapses[:, 1]] = collapses[:, 0]     # [kept, removed], in collapse order
+    while True:                                    # follow chains to the final survivor
+        resolved = survivor[survivor]
+        if np.array_equal(resolved, survivor):
+            break
+        survivor = resolved
+    merged = survivor[faces]
+    kept = (merged[:, 0] != merged[:, 1]) & (merged[:, 1] != merged[:, 2]) \
+        & (merged[:, 0] != merged[:, 2])
+    merged = merged[kept]
+    _, first = np.unique(np.sort(merged, axis=1), axis=0, return_index=True)   # no duplicates
+    return merged[np.sort(first)].astype(np.int64)
+
+
 def build(model=None, log=print, details: dict | None = None) -> dict[str, np.ndarray]:
     """Build the open model arrays (the npz content) from an Anny model (load_anny_model() when
     None). Deterministic. When `details` is a dict it receives what ties the result to Anny:
@@ -633,6 +666,9 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
         lm_w[i, : len(ids)] = w
         log(f"landmark {name}: {len(ids)} vertices, fit rms {1000 * rms:.2f} mm")
 
+    display = display_faces(v_template[:n_skin], faces, DISPLAY_FACES)
+    log(f"display mesh: {len(display)} faces over {len(np.unique(display))} vertices")
+
     height = v_template[:n_skin, 1].max() - v_template[:n_skin, 1].min()
     log(f"{n_skin} skin + {len(keep) - n_skin} helper vertices, {len(faces)} faces, "
         f"height at beta=0 {height:.3f} m; built in {time.time() - t0:.1f} s")
@@ -655,6 +691,7 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
         "landmark_vertex_ids": lm_ids,
         "landmark_vertex_weights": lm_w.astype(np.float32),
         "surface_vertex_count": np.array(n_skin),
+        "display_faces": display.astype(np.int32),
         "model_name": np.array(MODEL_NAME),
         "version": np.array(VERSION),
         "licence": np.array(LICENCE),

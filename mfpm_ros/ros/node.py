@@ -286,7 +286,7 @@ class MfpmNode(Node):
 
     def _process(self, msg, receipt_ns: int) -> None:
         try:
-            output = self.pipeline.process(msg, receipt_ns)
+            fitted = self.pipeline.fit(msg, receipt_ns)
         except AdapterError as error:
             # rclpy's throttle inspects the caller's source on every call (~1 ms, even when it
             # stays silent), which would make a flood of bad messages cost more than the fits;
@@ -299,10 +299,12 @@ class MfpmNode(Node):
                     f"next warning in {WARN_EVERY_S:g} s at the earliest): {error}",
                     throttle_duration_sec=WARN_EVERY_S)
             return
-        # Joints first: they are what planners wait for; the markers (maybe a mesh) are bigger.
-        # Published as CDR bytes with zeroed padding (rclpy would leave it uninitialised), so a
-        # recording of the node is as reproducible as mfpm_replay's output.
-        self._joints_pub.publish(output.joints)
+        # Joints first, before the rest is even built: they are what planners wait for; the
+        # markers (maybe a mesh, skinned only now) are bigger. Published as CDR bytes with zeroed
+        # padding (rclpy would leave it uninitialised), so a recording of the node is as
+        # reproducible as mfpm_replay's output.
+        self._joints_pub.publish(fitted.joints)
+        output = self.pipeline.finish(fitted)
         self._smpl_pub.publish(serialize_message(output.smpl))
         self._markers_pub.publish(output.markers)
 

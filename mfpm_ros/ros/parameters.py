@@ -47,8 +47,8 @@ class ParameterSpec:
 @functools.cache
 def parameter_specs() -> tuple[ParameterSpec, ...]:
     """Every parameter of the node, in declaration (and config/mfpm.yaml) order."""
-    from mfpm_ros.ros.pipeline import (DEVICE_CHOICES, INIT_CHOICES, LAYOUT_CHOICES, POSE_PRIORS,
-                                       PipelineSettings)
+    from mfpm_ros.ros.pipeline import (DEVICE_CHOICES, INIT_CHOICES, LAYOUT_CHOICES,
+                                       MESH_RESOLUTIONS, POSE_PRIORS, PipelineSettings)
 
     defaults = PipelineSettings()
     return (
@@ -98,6 +98,11 @@ def parameter_specs() -> tuple[ParameterSpec, ...]:
         ParameterSpec("mesh_rate_hz", defaults.mesh_rate_hz,
                       "highest mesh rate (input stamp time); 0 = no mesh",
                       extra=_float_range(0.0, 1000.0)),
+        ParameterSpec("mesh_resolution", defaults.mesh_resolution,
+                      "mesh drawn: display = the model's coarser display mesh (the open model's "
+                      "8000 faces; a model file without one draws its full mesh), full = every "
+                      "face of the skin (the open model's 24724: three times the bytes)",
+                      constraints="one of " + ", ".join(MESH_RESOLUTIONS)),
         ParameterSpec("mesh_alpha", defaults.mesh_alpha,
                       "opacity of the mesh marker; 1 = opaque (translucent meshes make viewers "
                       "turn depth writes off, so their triangles can sort wrongly)",
@@ -159,7 +164,8 @@ def check_value(name: str, value: Any) -> str:
     """Why `value` is not acceptable for parameter `name` ('' when it is). Covers what the
     descriptors' ranges cannot say; PipelineSettings.validate() covers the rest."""
     from mfpm_ros.model.body_model import OPEN_MODEL
-    from mfpm_ros.ros.pipeline import DEVICE_CHOICES, INIT_CHOICES, LAYOUT_CHOICES, POSE_PRIORS
+    from mfpm_ros.ros.pipeline import (DEVICE_CHOICES, INIT_CHOICES, LAYOUT_CHOICES,
+                                       MESH_RESOLUTIONS, POSE_PRIORS)
 
     if name == "input_type":
         if value not in INPUT_TYPES:
@@ -176,6 +182,8 @@ def check_value(name: str, value: Any) -> str:
         return f"init '{value}' is not one of {', '.join(INIT_CHOICES)}"
     elif name == "pose_prior" and value not in POSE_PRIORS:
         return f"pose_prior '{value}' is not one of {', '.join(POSE_PRIORS)}"
+    elif name == "mesh_resolution" and value not in MESH_RESOLUTIONS:
+        return f"mesh_resolution '{value}' is not one of {', '.join(MESH_RESOLUTIONS)}"
     elif name == "drop_policy" and value not in DROP_POLICIES:
         return f"drop_policy '{value}' is not one of {', '.join(DROP_POLICIES)}"
     elif name == "device":

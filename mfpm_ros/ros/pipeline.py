@@ -3,6 +3,10 @@
     keypoint message -> msg_adapters.to_frame -> Tracker (warm/cold MFPM fits) -> FitResults
     -> msg_adapters.outputs builders -> FrameOutput (messages ready to publish or record)
 
+in two steps, `fit` (up to the joints, what planners wait for) and `finish` (the mesh, the
+markers and the parameters), so the node can publish the joints before the rest is built;
+`process` is both.
+
 The node feeds it from a subscription (on a worker thread), the replay tool from a bag; both
 publish or write what `process` returns, so the two can never disagree. Nothing here knows about
 rclpy: messages come in duck-typed and go out as plain message objects.
@@ -20,7 +24,7 @@ import numpy as np
 from msg_adapters import outputs
 from msg_adapters.frames import OPTICAL_FRAME
 from msg_adapters.inputs import INPUT_TYPES, AdapterError, to_frame
-from mfpm_ros.model.body_model import load_body_model
+from mfpm_ros.model.body_model import MESH_RESOLUTIONS, load_body_model
 from mfpm_ros.fitting import FitConfig, Fitter, Tracker
 from mfpm_ros.geometry import Camera, CameraInfoError
 
@@ -50,6 +54,9 @@ class PipelineSettings:
     init: str = "lifter"                   # cold fits start from the lifter, or the torso alone
     publish_mesh: bool = True
     mesh_rate_hz: float = 10.0
+    # 'display': the model's coarser display mesh (the open model's: 8000 of its 24724 faces,
+    # a third of the bytes and of the skinning), 'full': every face of the skin
+    mesh_resolution: str = "display"
     mesh_alpha: float = outputs.MESH_ALPHA   # 1.0: opaque, so viewers keep depth writes on
     marker_lifetime_s: float = 0.5
     max_people: int = 10
@@ -67,6 +74,9 @@ class PipelineSettings:
             raise ValueError(f"init '{self.init}' is not one of {', '.join(INIT_CHOICES)}")
         if self.pose_prior not in POSE_PRIORS:
             raise ValueError(f"pose_prior '{self.pose_prior}' is not one of {', '.join(POSE_PRIORS)}")
+        if self.mesh_resolution not in MESH_RESOLUTIONS:
+            raise ValueError(f"mesh_resolution '{self.mesh_resolution}' is not one of "
+                             f"{', '.join(MESH_RESOLUTIONS)}")
         positive = {"focal_length_px": self.focal_length_px, "image_width": self.image_width,
                     "image_height": self.image_height, "max_people": self.max_people}
         for name, value in positive.items():
@@ -134,6 +144,17 @@ class PipelineStats:
 
 
 @dataclass
+class FittedFrame:
+    """A frame fitted, its joints encoded; the rest of its output not built yet (`finish`)."""
+    stamp_ns: int
+    frame_id: str
+    results: list
+    joints: bytes         # geometry_msgs/PoseArray as CDR
+    fit_ms: float
+    with_mesh: bool       # the mesh schedule picked this frame
+
+
+@dataclass
 class FrameOutput:
     stamp_ns: int
     frame_id: str
@@ -171,7 +192,11 @@ class Pipeline:
         self.model = fitter.model
         self.fitter = fitter
         self.tracker = Tracker(self.fitter)
-        self.faces = np.asarray(self.model.faces)
+        self._set_mesh()
+
+    def _set_mesh(self) -> None:
+        """The mesh the markers draw: vertex ids (M,) skinned on mesh frames, faces (F, 3) into them."""
+        self.mesh_vertex_ids, self.faces = self.model.mesh(self.settings.mesh_resolution)
 
     @property
     def model_name(self) -> str:
@@ -189,6 +214,8 @@ class Pipeline:
                 raise
         elif previous.fit_config() != settings.fit_config():
             self.fitter.config = settings.fit_config()
+        if previous.mesh_resolution != settings.mesh_resolution:
+            self._set_mesh()
         if not settings.publish_mesh:
             self._last_mesh_stamp_ns = None
 
@@ -240,7 +267,13 @@ class Pipeline:
         self._last_mesh_stamp_ns = stamp_ns
 
     def process(self, msg, receipt_stamp_ns: int) -> FrameOutput:
-        """Fits one keypoint message. Raises AdapterError (after counting it) when malformed."""
+        """Fits one keypoint message and builds all its output (`fit`, then `finish`).
+        Raises AdapterError (after counting it) when malformed."""
+        return self.finish(self.fit(msg, receipt_stamp_ns))
+
+    def fit(self, msg, receipt_stamp_ns: int) -> FittedFrame:
+        """Converts and fits one keypoint message, and encodes its joints. Raises AdapterError
+        (after counting it) when malformed."""
         s = self.settings
         self.stats.frames_in += 1
         self.stats.receipt_ns.append(receipt_stamp_ns)
@@ -259,8 +292,7 @@ class Pipeline:
 
         with_mesh = self._mesh_due(stamp_ns)
         started = time.perf_counter()
-        results = self.tracker.step(stamp_ns, keypoints, frame.layout, camera, track_ids,
-                                    with_vertices=with_mesh)
+        results = self.tracker.step(stamp_ns, keypoints, frame.layout, camera, track_ids)
         fit_ms = (time.perf_counter() - started) * 1e3
         if with_mesh:
             self._mesh_sent(stamp_ns)
@@ -272,24 +304,44 @@ class Pipeline:
         self.stats.fit_failures += len(results) - len(published)
         self.stats.fit_ms.append(fit_ms)
         self.stats.last_energies = {f"person {r.track_id}": r.energy for r in published}
+        return FittedFrame(stamp_ns=stamp_ns, frame_id=frame_id, results=results,
+                           joints=outputs.build_joints_cdr(results, stamp_ns, frame_id),
+                           fit_ms=fit_ms, with_mesh=with_mesh)
 
-        # A mesh (~75k points) costs ~100 ms to serialise through rclpy, so markers are encoded
+    def finish(self, fitted: FittedFrame) -> FrameOutput:
+        """The rest of a fitted frame's output: the mesh when due, the markers, the parameters."""
+        s = self.settings
+        with_mesh = fitted.with_mesh
+        results = self._with_mesh(fitted.results) if with_mesh else fitted.results
+        # A full mesh (~75k points) costs ~100 ms to serialise through rclpy, so markers are encoded
         # straight to CDR; the mesh lives until the next mesh frame so it does not flicker.
         mesh_lifetime_s = s.marker_lifetime_s
         if s.marker_lifetime_s > 0 and s.mesh_rate_hz > 0:
             mesh_lifetime_s = max(s.marker_lifetime_s, 2.0 / s.mesh_rate_hz)
         # A person no longer published gets explicit DELETEs in this very array (no ghost for
         # the rest of a lifetime); a mesh switched off is deleted the same way.
-        markers = outputs.build_markers_cdr(results, stamp_ns, frame_id,
+        markers = outputs.build_markers_cdr(results, fitted.stamp_ns, fitted.frame_id,
                                             faces=self.faces if with_mesh else None,
                                             lifetime_s=s.marker_lifetime_s, with_mesh=with_mesh,
                                             mesh_lifetime_s=mesh_lifetime_s,
                                             mesh_alpha=s.mesh_alpha, shown=self._shown_markers,
                                             drop_mesh=not (s.publish_mesh and s.mesh_rate_hz > 0))
-        return FrameOutput(stamp_ns=stamp_ns, frame_id=frame_id, results=results,
-                           markers=markers,
-                           joints=outputs.build_joints_cdr(results, stamp_ns, frame_id),
-                           smpl=outputs.build_smpl(results), fit_ms=fit_ms)
+        return FrameOutput(stamp_ns=fitted.stamp_ns, frame_id=fitted.frame_id, results=results,
+                           markers=markers, joints=fitted.joints, smpl=outputs.build_smpl(results),
+                           fit_ms=fitted.fit_ms)
+
+    def _with_mesh(self, results: list) -> list:
+        """The results with the vertices (M, 3) of the mesh the markers draw, for the fitted
+        people (new FitResults: the tracker's own stay without)."""
+        fitted = [k for k, r in enumerate(results) if r.fitted]
+        if not fitted:
+            return results
+        vertices = self.fitter.posed_vertices(np.stack([results[k].params() for k in fitted]),
+                                              self.mesh_vertex_ids)
+        results = list(results)
+        for k, mesh in zip(fitted, vertices):
+            results[k] = dataclasses.replace(results[k], vertices=mesh)
+        return results
 
     def _limit_people(self, keypoints: np.ndarray, track_ids):
         """Keeps the max_people most confidently detected people (keypoints: (P, K, 3))."""
