@@ -504,7 +504,7 @@ def _fit_blend(targets: np.ndarray, candidates: np.ndarray, max_vertices: int):
     for _ in range(2):
         Aa = np.vstack([A[:, chosen], scale * np.ones((1, len(chosen)))])
         x, _ = nnls(Aa, np.concatenate([b, [scale]]), maxiter=50 * len(chosen))
-        order = np.argsort(-x)[:max_vertices]
+        order = np.argsort(-x, kind="stable")[:max_vertices]
         order = order[x[order] > 0]
         chosen = chosen[order]
     Aa = np.vstack([A[:, chosen], scale * np.ones((1, len(chosen)))])
@@ -533,7 +533,9 @@ def regressor_landmarks(shapes_rest: np.ndarray, skin_vertices: np.ndarray):
         w = coco[name].double().numpy()
         targets = np.einsum("v,svi->si", w / w.sum(), shapes_rest)
         d = np.linalg.norm(mean_skin - targets.mean(axis=0), axis=1)
-        cand = np.argsort(d)[:LANDMARK_CANDIDATES]
+        # stable: mirrored vertices of the midline's landmarks tie, and numpy's default sort
+        # orders ties differently on different CPUs (its SIMD sorts)
+        cand = np.argsort(d, kind="stable")[:LANDMARK_CANDIDATES]
         chosen, x, rms = _fit_blend(
             targets, shapes_rest[:, skin_vertices[cand]], LANDMARK_MAX_VERTICES
         )
@@ -662,6 +664,10 @@ def build(model=None, log=print, details: dict | None = None) -> dict[str, np.nd
     lm_w = np.zeros((len(LANDMARK_NAMES), LANDMARK_MAX_VERTICES))
     for i, name in enumerate(LANDMARK_NAMES):
         ids, w, rms = lms[name]
+        # by vertex: mirrored vertices of a midline landmark have equal weights up to
+        # rounding, whose last bits (and so a by-weight order) differ between CPUs
+        order = np.argsort(ids)
+        ids, w = ids[order], w[order]
         lm_ids[i, : len(ids)] = ids
         lm_w[i, : len(ids)] = w
         log(f"landmark {name}: {len(ids)} vertices, fit rms {1000 * rms:.2f} mm")
