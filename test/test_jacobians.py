@@ -161,6 +161,39 @@ def test_jacobians_with_the_mixture_prior_correctives_and_penalty_ranges():
     _assert_close(jac[0], numeric, "range penalty")
 
 
+def test_kept_jacobian_columns_follow_a_changed_prior():
+    """The fitter keeps each free set's Jacobian columns, with the mixture priors' Jacobians in
+    them, between evaluations: a pose prior swapped, or a shape prior remade by a new config,
+    must not be differentiated with the old one's."""
+    generator = torch.Generator().manual_seed(11)
+    fitter = Fitter(model64()[0], FitConfig())
+    camera = Camera.from_image(640, 480, 600.0)
+    info = fitter.layout_info("body25")
+    p = _random_params(generator, 1)
+    free = torch.unique(torch.cat([info.body_free, info.head_free]))
+    targets = FrameTargets(torch.zeros(1, 25, 2, dtype=torch.float64),
+                           torch.zeros(1, 25, dtype=torch.float64))
+
+    def check(what: str) -> None:
+        objective = Objective(fitter, info, camera, targets, p, free,
+                              lambda t: t.E_theta(4.78) + t.E_beta(5.0))
+        x = p[:, free]
+        _, jac = objective.jacobian(x, None)
+        numeric = _central_difference(lambda xs: objective(xs.unsqueeze(1), None)[:, 0], x[0])
+        _assert_close(jac[0], numeric, what)
+
+    check("the open priors")
+    covars = 0.05 * torch.eye(69, dtype=torch.float64).expand(2, 69, 69)
+    fitter.gmm = Pr.GMMPrior("random", 0.3 * torch.randn(2, 69, generator=generator,
+                                                         dtype=torch.float64),
+                             torch.linalg.cholesky(torch.linalg.inv(covars)),
+                             torch.tensor([0.0, 0.4], dtype=torch.float64))
+    check("a swapped pose prior")
+    fitter.config = dataclasses.replace(fitter.config, shape_prior_strength=7.0,
+                                        shape_prior_floor_sd=0.3)
+    check("a remade shape prior")
+
+
 def test_lm_reaches_the_least_squares_minimum_of_scipy():
     """A small fitting problem (one person's torso pose and the body of a noisy frame): the
     projected LM of solver.py and scipy.optimize.least_squares (trust-region reflective with

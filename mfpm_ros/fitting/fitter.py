@@ -31,7 +31,8 @@ from . import init as I
 from . import priors as Pr
 from . import stages as S
 from .config import FitConfig
-from .objective import BETAS, NUM_PARAMS, ORIENT, POSE, TRANSL, FrameTargets, TermsAt, pose_index
+from .objective import (BETAS, NUM_PARAMS, ORIENT, POSE, TRANSL, FrameTargets, FreeColumns,
+                        TermsAt, pose_index)
 
 NUM_BETAS = 10
 HEAD_JOINTS = ("neck", "head")
@@ -181,6 +182,7 @@ class Fitter:
         self._range_width = self.range_hi - self.range_lo
         self._sigma_cache: tuple | None = None
         self._layouts: dict[str, LayoutInfo] = {}
+        self._free_columns: dict[bytes, FreeColumns] = {}
         self._output = keypoint_regressor(self.model64, "body25", self.landmark_names,
                                           allow_missing=True)
         self._output_rotation_joints = torch.as_tensor(keypoint_rotation_joints("body25"))
@@ -239,6 +241,15 @@ class Fitter:
                 sigma = torch.full((69,), float(config.neutral_sigma_rad), dtype=torch.float64)
             self._sigma_cache = (key, sigma)
         return self._sigma_cache[1]
+
+    def free_columns(self, free: torch.Tensor) -> FreeColumns:
+        """The Jacobian columns of the free parameters ``free`` (n,) (a stage's: a few sets
+        per layout), made once."""
+        key = free.cpu().numpy().tobytes()
+        columns = self._free_columns.get(key)
+        if columns is None:
+            columns = self._free_columns[key] = FreeColumns(free, torch.float64, self.device)
+        return columns
 
     # --- per-layout setup --------------------------------------------------------------------
 

@@ -52,6 +52,46 @@ class FrameTargets:
         return FrameTargets(self.target[idx], self.weight[idx])
 
 
+class FreeColumns:
+    """A stage's free parameters ``free`` (n,) as the columns of its Jacobians: the one-hot
+    map (85, n) and the products of it the terms need, each made once per free set and kept by
+    the fitter (:meth:`Fitter.free_columns`). A warm fit builds one TermsAt per frame; made
+    anew each time, these constants cost a sixth of its Jacobian [measured: 0.8 of 4.9 ms]."""
+
+    def __init__(self, free: Tensor, dtype=torch.float64, device=None) -> None:
+        self.free = free
+        self.one_hot = torch.zeros(NUM_PARAMS, len(free), dtype=dtype, device=device)
+        self.one_hot[free, torch.arange(len(free))] = 1.0
+        self._rows: dict[tuple, Tensor] = {}
+        self._mixtures: dict[tuple, tuple[Pr.GMMPrior, Tensor]] = {}
+        self._scaled: dict[bytes, Tensor] = {}
+
+    def rows(self, params: slice | list[int]) -> Tensor:
+        """(m, n): the one-hot rows of the parameters ``params`` (a slice or indices)."""
+        key = (params.start, params.stop) if isinstance(params, slice) else tuple(params)
+        rows = self._rows.get(key)
+        if rows is None:
+            rows = self._rows[key] = self.one_hot[params]
+        return rows
+
+    def mixture(self, gmm: Pr.GMMPrior, params: slice) -> Tensor:
+        """(K, D + 1, n): each component's Jacobian of a mixture over the parameters ``params``
+        (``priors.gmm_jacobians``, without its scale) in these columns."""
+        key = (id(gmm), params.start, params.stop)
+        kept = self._mixtures.get(key)
+        if kept is None or kept[0] is not gmm:       # the prior is held, so its id stays its own
+            kept = self._mixtures[key] = (gmm, Pr.gmm_jacobians(gmm) @ self.rows(params))
+        return kept[1]
+
+    def scaled(self, weights: Tensor) -> Tensor:
+        """(85, n): the Jacobian of the residuals ``weights * p`` (weights (85,))."""
+        key = weights.cpu().numpy().tobytes()
+        scaled = self._scaled.get(key)
+        if scaled is None:
+            scaled = self._scaled[key] = weights.unsqueeze(-1) * self.one_hot
+        return scaled
+
+
 class TermsAt:
     """The MFPM terms at parameters ``p`` (S, B, 85) of the people ``idx`` of a batch (None =
     all): each method returns one term as an :class:`~.energy.Energy` with one named block of
@@ -75,11 +115,8 @@ class TermsAt:
         self.scale = fitter.config.reference_height_px / float(camera.height)
         self.sigma = fitter.config.sigma_px
         self.free = free
-        # (85, n) one-hot: column i is free parameter i
-        self.columns = None
-        if free is not None:
-            self.columns = torch.zeros(NUM_PARAMS, len(free), dtype=p.dtype, device=p.device)
-            self.columns[free, torch.arange(len(free))] = 1.0
+        # column i of every Jacobian is free parameter i
+        self.columns = None if free is None else fitter.free_columns(free)
         self._fwd = fwd
         self._kinematic = None
         self._uv = None
@@ -146,7 +183,7 @@ class TermsAt:
     def _diagonal(self, derivative: Tensor, params) -> Tensor:
         """The Jacobian (S, B, m, n) of residuals whose i-th entry depends on parameter
         ``params[i]`` alone, with ``derivative`` (S, B, m) d r_i / d p_params[i]."""
-        return derivative.unsqueeze(-1) * self.columns[params]
+        return derivative.unsqueeze(-1) * self.columns.rows(params)
 
     def _keypoint_residuals(self):
         """E_B's residuals of every keypoint of the layout, (S, B, K, 2) (and their Jacobian
@@ -213,10 +250,11 @@ class TermsAt:
             return Energy()
         f, pose, jac = self.f, self.p[..., POSE], self.free is not None
         if f.gmm is not None:
-            out = Pr.gmm_residuals(pose, f.gmm, weight, derivative=jac)
             if not jac:
-                return Energy.term("pose_prior", out)
-            return Energy.term("pose_prior", out[0], out[1] @ self.columns[POSE])
+                return Energy.term("pose_prior", Pr.gmm_residuals(pose, f.gmm, weight))
+            residuals, best = Pr.gmm_residuals(pose, f.gmm, weight, with_best=True)
+            return Energy.term("pose_prior", residuals, Pr.gmm_jacobian_scale(weight)
+                               * self.columns.mixture(f.gmm, POSE)[best])
         cfg = f.config
         out = Pr.neutral_residuals(pose, f.neutral_pose, weight, f.neutral_sigma(cfg),
                                    cfg.neutral_robust, derivative=jac)
@@ -251,13 +289,16 @@ class TermsAt:
         if weight <= 0:
             return Energy()
         prior, jac = self.f.shape_prior, self.free is not None
-        out = Pr.shape_residuals(self.p[..., BETAS], weight, prior, derivative=jac)
         if not jac:
-            return Energy.term("shape_prior", out)
+            return Energy.term("shape_prior", Pr.shape_residuals(self.p[..., BETAS], weight, prior))
         if prior is None:
+            out = Pr.shape_residuals(self.p[..., BETAS], weight)
             return Energy.term("shape_prior", out, self._diagonal(torch.full_like(out, weight),
                                                                   BETAS))
-        return Energy.term("shape_prior", out[0], out[1] @ self.columns[BETAS])
+        residuals, best = Pr.shape_residuals(self.p[..., BETAS], weight, prior, with_best=True)
+        scale = Pr.gmm_jacobian_scale(Pr.shape_mixture_weight(weight))
+        return Energy.term("shape_prior", residuals,
+                           scale * self.columns.mixture(prior, BETAS)[best])
 
     def E_sp(self, weight: float) -> Energy:  # noqa: N802
         """E_sp, interpenetration of the body's spheres."""
@@ -270,7 +311,8 @@ class TermsAt:
                 joints, self.p[..., BETAS], self.f.spheres, weight))
         d_joints = self._kinematics()[0].view(S, B, 24, 3, -1)
         return Energy.term("interpenetration", Pr.interpenetration_residuals(
-            joints, self.p[..., BETAS], self.f.spheres, weight, d_joints, self.columns[BETAS]))
+            joints, self.p[..., BETAS], self.f.spheres, weight, d_joints,
+            self.columns.rows(BETAS)))
 
     def E_temporal(self, previous: Tensor, weights: Tensor) -> Energy:  # noqa: N802
         """Tracking's smoothness towards the previous frame's fit ``previous`` (B, 85);
@@ -279,7 +321,7 @@ class TermsAt:
         if self.free is None:
             return Energy.term("temporal", residuals)
         return Energy.term("temporal", residuals,
-                           (weights.unsqueeze(-1) * self.columns).expand(*self.p.shape, -1))
+                           self.columns.scaled(weights).expand(*self.p.shape, -1))
 
 
 class Objective:

@@ -269,13 +269,14 @@ def gaussian_mixture(source: str, means: np.ndarray, covars: np.ndarray, weights
     return GMMPrior(source, as_t(means), as_t(chol), as_t(const))
 
 
-def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float, derivative: bool = False):
+def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float, with_best: bool = False):
     """Max-mixture residuals of the best component k per sample (SMPLify's
     ``MaxMixtureCompleteWrapper``): body_pose (..., D) -> (..., D + 1) =
     ``[weight sqrt(0.5) chol_k^T (theta - mu_k), weight sqrt(c_k)]``, so the energy is
     ``weight^2 (0.5 Mahalanobis_k + c_k)`` with ``c_k >= 0`` (see :class:`GMMPrior`).
-    ``derivative``: also the Jacobian (..., D + 1, D) (the best component's, piecewise
-    constant)."""
+    ``with_best``: the pair (residuals, k (...,)), k giving the Jacobian (..., D + 1, D), the
+    best component's (piecewise constant): ``gmm_jacobian_scale(weight) * gmm_jacobians(gmm)[k]``
+    (the fitter keeps those per component in its Jacobian columns, ``objective.FreeColumns``)."""
     diff = body_pose.unsqueeze(-2) - gmm.means                              # (...,K,D)
     whitened = torch.einsum("...ki,kij->...kj", diff, gmm.chol)           # (...,K,D)
     energy = 0.5 * (whitened * whitened).sum(-1) + gmm.const              # (...,K)
@@ -283,12 +284,19 @@ def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float, derivative: b
     chosen = torch.take_along_dim(whitened, best.unsqueeze(-1), dim=-2).squeeze(-2)
     const = torch.take_along_dim(gmm.const.expand_as(energy), best, dim=-1)  # (...,1)
     residuals = weight * torch.cat([math.sqrt(0.5) * chosen, const.sqrt()], dim=-1)
-    if not derivative:
-        return residuals
-    chol = gmm.chol[best.squeeze(-1)]                                      # (...,D,D)
-    jacobian = torch.cat([(weight * math.sqrt(0.5)) * chol.transpose(-1, -2),
-                          chol.new_zeros(*chol.shape[:-2], 1, chol.shape[-1])], dim=-2)
-    return residuals, jacobian
+    return (residuals, best.squeeze(-1)) if with_best else residuals
+
+
+def gmm_jacobian_scale(weight: float) -> float:
+    """The factor of :func:`gmm_jacobians` in the Jacobian of :func:`gmm_residuals`."""
+    return weight * math.sqrt(0.5)
+
+
+def gmm_jacobians(gmm: GMMPrior) -> Tensor:
+    """(K, D + 1, D): ``[chol_k^T; 0]``, the Jacobian of component k's residuals divided by
+    ``weight sqrt(0.5)`` (the constant's row does not move)."""
+    chol_t = gmm.chol.transpose(-1, -2)
+    return torch.cat([chol_t, chol_t.new_zeros(chol_t.shape[0], 1, chol_t.shape[-1])], dim=-2)
 
 
 # --- shape prior ------------------------------------------------------------------------------
@@ -316,18 +324,25 @@ def population_prior(model: BodyModel, floor_sd: float = 0.0,
 
 
 def shape_residuals(betas: Tensor, weight: float, prior: GMMPrior | None = None,
-                    derivative: bool = False):
+                    with_best: bool = False):
     """E_beta. Without a population: (..., NB) -> (..., NB) ``weight * beta`` [SMPLify: betas
     are unit-variance PCA coefficients of one adult population, energy ``weight^2 |beta|^2``].
     With one: the mixture's negative log-density on the same scale, ``weight^2 (Mahalanobis_k
     + 2 c_k)`` of the best component k, (..., NB + 1); for a single unit Gaussian at 0 that is
     exactly SMPLify's term, so SMPLify's annealed weights keep their meaning: a person as far
     from the people of their own age as one adult sd is from the adult mean costs the same.
-    ``derivative`` (with a population): also the Jacobian (..., NB + 1, NB); without one the
-    Jacobian is ``weight`` times the identity and is left to the caller."""
+    Without a population the Jacobian is ``weight`` times the identity; with one,
+    ``with_best`` gives (residuals, best component) as :func:`gmm_residuals` does, with the
+    mixture weight :func:`shape_mixture_weight`."""
     if prior is None:
         return weight * betas
-    return gmm_residuals(betas, prior, weight * math.sqrt(2.0), derivative=derivative)
+    return gmm_residuals(betas, prior, shape_mixture_weight(weight), with_best=with_best)
+
+
+def shape_mixture_weight(weight: float) -> float:
+    """The mixture weight of :func:`shape_residuals` with a population: E_beta's weight on
+    SMPLify's scale, where the energy carries no 0.5."""
+    return weight * math.sqrt(2.0)
 
 
 # --- interpenetration ---------------------------------------------------------------------------

@@ -79,10 +79,12 @@ def final_energy(t: TermsAt, config: FitConfig, *, head: bool) -> Energy:
     return t.E_B() + e_h + prior_energy(t, config, len(config.pose_prior_weights) - 1)
 
 
-def warm_energy(t: TermsAt, config: FitConfig, previous: Tensor, *, head: bool) -> Energy:
+def warm_energy(t: TermsAt, config: FitConfig, previous: Tensor, *, head: bool,
+                weights: Tensor | None = None) -> Energy:
     """Tracking: the final energy + smoothness towards the previous frame's fit ``previous``
-    (B, 85)."""
-    return final_energy(t, config, head=head) + t.E_temporal(previous, temporal_weights(config))
+    (B, 85), ``weights`` (85,) its residual weights (default :func:`temporal_weights`)."""
+    weights = temporal_weights(config) if weights is None else weights
+    return final_energy(t, config, head=head) + t.E_temporal(previous, weights)
 
 
 def temporal_weights(config: FitConfig, dtype=torch.float64) -> Tensor:
@@ -396,8 +398,9 @@ def warm_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, conf
     head = config.use_head_term and len(info.head_rows_t) > 0
     free = torch.unique(torch.cat([info.body_free, info.head_free])) if head else info.body_free
     previous = params.clone()
+    weights = temporal_weights(config)
     objective = Objective(fitter, info, camera, targets, params, free,
-                          lambda t: warm_energy(t, config, previous, head=head))
+                          lambda t: warm_energy(t, config, previous, head=head, weights=weights))
     x, used, _ = solve(objective, params[:, free], config.warm_iterations, config)
     out = params.clone()
     out[:, free] = x
