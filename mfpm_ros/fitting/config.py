@@ -357,7 +357,9 @@ class TrackerConfig:
     warm_start: bool = True
     # A warm fit starts from the track's last fit moved on at its last velocity (rotations
     # composed, translation linear), scaled by this gain (0 = start from the last fit); the
-    # temporal term then pulls towards that prediction [measured: see the README's benchmark].
+    # temporal term then pulls towards that prediction [measured: see the README's benchmark;
+    # 2026-12-17, full benchmark: 0.25 tracked better on seed 1 in all four settings (by 0.3-1.4
+    # mm) but on seed 0 lost 0.9 mm on real motion, so 0.5 stays].
     velocity_gain: float = 0.5
     # Cold fits of a tracked person. A warm fit is refitted cold when doubtful (Fitter's test:
     # joint energy per keypoint above FitConfig.warm_fallback_energy_ratio x the track's usual
