@@ -59,11 +59,10 @@ class FreeColumns:
     anew each time, these constants cost a sixth of its Jacobian [measured: 0.8 of 4.9 ms]."""
 
     def __init__(self, free: Tensor, dtype=torch.float64, device=None) -> None:
-        self.free = free
         self.one_hot = torch.zeros(NUM_PARAMS, len(free), dtype=dtype, device=device)
         self.one_hot[free, torch.arange(len(free))] = 1.0
         self._rows: dict[tuple, Tensor] = {}
-        self._mixtures: dict[tuple, tuple[Pr.GMMPrior, Tensor]] = {}
+        self._mixtures: dict[tuple[int, int], tuple[Pr.GMMPrior, Tensor]] = {}
         self._scaled: dict[bytes, Tensor] = {}
 
     def rows(self, params: slice | list[int]) -> Tensor:
@@ -76,10 +75,11 @@ class FreeColumns:
 
     def mixture(self, gmm: Pr.GMMPrior, params: slice) -> Tensor:
         """(K, D + 1, n): each component's Jacobian of a mixture over the parameters ``params``
-        (``priors.gmm_jacobians``, without its scale) in these columns."""
-        key = (id(gmm), params.start, params.stop)
+        (``priors.gmm_jacobians``, without its scale) in these columns. One kept per parameter
+        range (the pose prior's, the shape prior's), remade when another prior arrives there."""
+        key = (params.start, params.stop)
         kept = self._mixtures.get(key)
-        if kept is None or kept[0] is not gmm:       # the prior is held, so its id stays its own
+        if kept is None or kept[0] is not gmm:
             kept = self._mixtures[key] = (gmm, Pr.gmm_jacobians(gmm) @ self.rows(params))
         return kept[1]
 
