@@ -62,9 +62,14 @@ NODE_NAME = "mfpm"
 # the history empties as fast as the executor runs; the depth only has to absorb a burst while
 # the executor is busy. (A reliable subscription keeps all, see MfpmNode.__init__.)
 INPUT_DEPTH = 1000
-# Outputs: enough history that a burst (a replay at full speed) reaches a reliable subscriber
-# whole; markers carry a mesh (~1 MB) and only the newest matters to a viewer, so fewer.
-OUTPUT_DEPTH = 100
+# Outputs (reliable, KEEP_LAST): a sample the writer drops from its history before a reader has
+# it is lost to that reader, and repairing a sample lost in transport waits for DDS's heartbeat
+# (seconds). 1000 is 33 s of frames at 30 Hz for joints and parameters (a few KB each, a few MB
+# at most) [measured: with 100 a probe missed 2 of 300 joints and 3 of 300 parameter messages in a
+# clean-clone `make test` at load average 3.5 on 2 cores, 2026-12-17]; markers carry a mesh
+# (~1 MB) and only the newest matters to a viewer, so few.
+OUTPUT_DEPTH = 1000
+DIAGNOSTICS_DEPTH = 100     # 1 Hz
 MARKER_DEPTH = 10
 DRAIN_MAX = 1000            # most extra messages one subscription callback takes at once
 WARN_EVERY_S = 2.0          # rate limit of the per-message warnings
@@ -103,7 +108,7 @@ class MfpmNode(Node):
         self._markers_pub = self.create_publisher(MarkerArray, "~/markers", MARKER_DEPTH)
         self._joints_pub = self.create_publisher(PoseArray, "~/joints", OUTPUT_DEPTH)
         self._smpl_pub = self.create_publisher(Float32MultiArray, "~/smpl", OUTPUT_DEPTH)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_DEPTH)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_DEPTH)
 
         if self.get_parameter("input_qos").value == "reliable":
             # KEEP_ALL: DDS itself never discards a frame we have not taken yet (a reliable
