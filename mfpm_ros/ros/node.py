@@ -64,10 +64,10 @@ NODE_NAME = "mfpm"
 INPUT_DEPTH = 1000
 # Outputs (reliable, KEEP_LAST): a sample the writer drops from its history before a reader has
 # it is lost to that reader, and repairing a sample lost in transport waits for DDS's heartbeat
-# (seconds). 1000 is 33 s of frames at 30 Hz for joints and parameters (a few KB each, a few MB
-# at most) [measured: with 100 a probe missed 2 of 300 joints and 3 of 300 parameter messages in a
-# clean-clone `make test` at load average 3.5 on 2 cores, 2026-12-17]; markers carry a mesh
-# (~1 MB) and only the newest matters to a viewer, so few.
+# (seconds). 1000 is 33 s of frames at 30 Hz for joints and parameters (1.4 KB and 0.3 KB per
+# person: at most about 1.7 MB per person in view) [measured: with 100 a probe missed 2 of 300
+# joints and 3 of 300 parameter messages in a clean-clone `make test` at load average 3.5 on 2
+# cores, 2026-12-17]; markers carry a mesh (~1 MB) and only the newest matters to a viewer.
 OUTPUT_DEPTH = 1000
 DIAGNOSTICS_DEPTH = 100     # 1 Hz
 MARKER_DEPTH = 10
