@@ -12,8 +12,8 @@ STAMP := $(VENV)/.mfpm-installed
 # Two workers, one test file each at a time (a file's nodes are started once per module): the
 # suite waits on node processes and DDS as much as it computes. Measured on 2 cores: 514 tests
 # in 11.5 min with -n 2 on a quiet machine (2026-12-16, Intel Xeon; 502 in 13.9 min with a
-# benchmark beside it), 520 in 9.3 min (2026-12-17, AMD EPYC; 10.7 min in a clean clone),
-# against 20.5 min for 466 tests in one process. PYTEST_ARGS= runs it in one process.
+# benchmark beside it), 520 in 9.3-9.9 min (2026-12-17, AMD EPYC; 10.7-14.2 min in a clean
+# clone, the slower on a noisy day), against 20.5 min for 466 tests in one process. PYTEST_ARGS= runs it in one process.
 PYTEST_ARGS ?= -n 2 --dist loadfile -rfE
 
 .PHONY: venv test demo bench bench-quick bench-bodies open-model pose-prior lifter node-bench soak clean
