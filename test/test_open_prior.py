@@ -56,6 +56,34 @@ def test_open_prior_is_mirror_symmetric():
     assert np.allclose(m[3:6], [0.5, -0.2, -0.1]) and np.allclose(m[:3], 0)
 
 
+def test_mixture_residuals_match_smplify_energy_for_any_batch_shape():
+    """The fitter's max-mixture residuals against SMPLify's energy computed independently
+    from the covariances (numpy): the same best component and the same energy up to the one
+    constant the fitter drops, whatever the leading batch dimensions."""
+    from mfpm_ros.mocap.prior_build import max_mixture_energy
+    gmm = Pr.load_gmm(Pr.OPEN_POSE_PRIOR)
+    arrays = _prior_arrays()
+    rng = np.random.default_rng(1)
+    poses = np.concatenate([arrays["means"][rng.integers(0, len(arrays["weights"]), 20)]
+                            + rng.normal(0, 0.2, (20, 69)), rng.normal(0, 0.8, (4, 69))])
+    expected = max_mixture_energy(poses, arrays["means"], arrays["covars"], arrays["weights"])
+    prec = np.linalg.inv(arrays["covars"])
+    d = poses[:, None] - arrays["means"][None]
+    _, logdet = np.linalg.slogdet(arrays["covars"])
+    expected_best = (0.5 * np.einsum("nki,kij,nkj->nk", d, prec, d) + 0.5 * logdet
+                     - np.log(arrays["weights"])).argmin(1)
+    for shape in [(24,), (4, 6), (2, 3, 4)]:
+        batch = torch.as_tensor(poses.reshape(*shape, 69))
+        residuals, best = Pr.gmm_residuals(batch, gmm, 2.0, with_best=True)
+        assert residuals.shape == (*shape, 70) and best.shape == shape
+        energy = (residuals ** 2).sum(-1).reshape(-1).numpy() / 4.0          # weight 2 squared
+        offset = energy - expected
+        assert np.ptp(offset) < 1e-8 * max(1.0, np.abs(expected).max())
+        assert np.array_equal(best.reshape(-1).numpy(), expected_best)
+    assert torch.equal(Pr.gmm_residuals(torch.as_tensor(poses), gmm, 2.0),
+                       Pr.gmm_residuals(torch.as_tensor(poses), gmm, 2.0, with_best=True)[0])
+
+
 def _write(path, **arrays):
     np.savez(path, **arrays)
     return path

@@ -189,6 +189,17 @@ class GMMPrior:
                         self.chol.to(dtype=dtype, device=device),
                         self.const.to(dtype=dtype, device=device))
 
+    @cached_property
+    def whitening(self) -> tuple[Tensor, Tensor]:
+        """(D, K*D) the K matrices ``chol_k`` side by side and (K, D) the means whitened,
+        ``mu_k chol_k``: component k's whitened offset ``(theta - mu_k) chol_k`` is block k of
+        ``theta @ stacked`` minus row k, one matrix product for all K components where a batched
+        product makes K small ones [measured on the 2-core EPYC, one person: 36 us against
+        80-120 us for the einsum of K products]."""
+        k, d, _ = self.chol.shape
+        return (self.chol.permute(1, 0, 2).reshape(d, k * d),
+                (self.means.unsqueeze(1) @ self.chol).squeeze(1))
+
 
 OPEN_POSE_PRIOR = DATA_DIR / "open_pose_prior.npz"
 POSE_PRIORS = ("open", "ranges")     # the choices of the pose_prior parameter / --pose-prior
@@ -277,14 +288,16 @@ def gmm_residuals(body_pose: Tensor, gmm: GMMPrior, weight: float, with_best: bo
     ``with_best``: the pair (residuals, k (...,)), k giving the Jacobian (..., D + 1, D), the
     best component's (piecewise constant): ``gmm_jacobian_scale(weight) * gmm_jacobians(gmm)[k]``
     (the fitter keeps those per component in its Jacobian columns, ``objective.FreeColumns``)."""
-    diff = body_pose.unsqueeze(-2) - gmm.means                              # (...,K,D)
-    whitened = torch.einsum("...ki,kij->...kj", diff, gmm.chol)           # (...,K,D)
+    stacked, whitened_means = gmm.whitening
+    k, d = whitened_means.shape
+    whitened = (body_pose @ stacked).unflatten(-1, (k, d)) - whitened_means  # (...,K,D)
     energy = 0.5 * (whitened * whitened).sum(-1) + gmm.const              # (...,K)
-    best = energy.argmin(-1, keepdim=True)                                 # (...,1)
-    chosen = torch.take_along_dim(whitened, best.unsqueeze(-1), dim=-2).squeeze(-2)
-    const = torch.take_along_dim(gmm.const.expand_as(energy), best, dim=-1)  # (...,1)
+    best = energy.argmin(-1)                                               # (...)
+    # gather and plain indexing: take_along_dim costs twice as much on these small tensors
+    chosen = whitened.gather(-2, best[..., None, None].expand(*best.shape, 1, d)).squeeze(-2)
+    const = gmm.const[best].unsqueeze(-1)                                  # (...,1)
     residuals = weight * torch.cat([math.sqrt(0.5) * chosen, const.sqrt()], dim=-1)
-    return (residuals, best.squeeze(-1)) if with_best else residuals
+    return (residuals, best) if with_best else residuals
 
 
 def gmm_jacobian_scale(weight: float) -> float:
