@@ -214,7 +214,7 @@ def test_lm_reaches_the_least_squares_minimum_of_scipy():
                           lambda t: S.body_energy(t, fitter.config, 3))
     x0 = base[:, free]
     x, cost, used = levenberg_marquardt(objective, x0, 200, rel_tol=1e-12,
-                                        jacobian=objective.jacobian)
+                                        linearise=objective.normal_equations)
 
     def fun(v):
         return objective(torch.as_tensor(v)[None, None], None)[0, 0].numpy()
@@ -229,3 +229,46 @@ def test_lm_reaches_the_least_squares_minimum_of_scipy():
     assert float(cost[0]) == pytest.approx(scipy_cost, rel=1e-7)
     np.testing.assert_allclose(x[0].numpy(), reference.x, atol=2e-4)
     assert float(cost[0]) < 0.5 * float((objective(x0[None], None) ** 2).sum())  # it did move
+
+
+def test_normal_equations_leave_out_only_zero_blocks():
+    """What LM takes (Objective.normal_equations: the cost, J^T r and J^T J, computed without
+    the interpenetration block when no sphere pair overlaps) equals the products of the full
+    residual vector and Jacobian, for people whose spheres overlap and people whose do not; and
+    the overlapping pairs' Jacobian equals finite differences."""
+    from mfpm_ros.fitting.energy import ZeroJacobian
+
+    fitter = Fitter(model64()[0], FitConfig())
+    info = fitter.layout_info("body25")
+    generator = torch.Generator().manual_seed(7)
+    people = _random_params(generator, 40)
+    people[:, 13:82] *= 4.0                           # wild poses: some of them self-intersect
+    joints = fitter.forward(people[:, :10], people[:, 10:13], people[:, 13:82], people[:, 82:]).joints
+    overlap = (Pr.interpenetration_residuals(joints, people[:, :10], fitter.spheres, 1.0) > 0).any(-1)
+    chosen = torch.cat([overlap.nonzero()[:1, 0], (~overlap).nonzero()[:1, 0]])
+    assert len(chosen) == 2, "the seed gives one person of each kind"
+    base = people[chosen]
+    kp = np.stack([detections(p.numpy(), "body25", CAMERA, noise_px=4.0, seed=i)
+                   for i, p in enumerate(base)])
+    target, weight = fitter._clean(kp, CAMERA)
+    targets = FrameTargets(torch.as_tensor(target), torch.as_tensor(weight))
+    config = fitter.config
+    for people_idx, zero_block in ((torch.as_tensor([0]), False), (torch.as_tensor([1]), True),
+                                   (None, False)):
+        objective = Objective(fitter, info, CAMERA, targets, base, info.body_free,
+                              lambda t: S.body_energy(t, config, 3))
+        x = base[:, info.body_free] if people_idx is None else base[people_idx][:, info.body_free]
+        r, jac = objective.jacobian(x, people_idx)
+        cost, gradient, normal = objective.normal_equations(x, people_idx)
+        torch.testing.assert_close(cost, (r * r).sum(-1), rtol=1e-13, atol=0.0)
+        torch.testing.assert_close(gradient, (jac.transpose(1, 2) @ r.unsqueeze(-1)).squeeze(-1))
+        torch.testing.assert_close(normal, jac.transpose(1, 2) @ jac)
+        if people_idx is not None:
+            terms = objective._linearised(x, people_idx)
+            assert isinstance(terms.jacobians["interpenetration"], ZeroJacobian) == zero_block
+            block = terms.blocks["interpenetration"][0, 0]
+            assert bool((block > 0).any()) != zero_block
+            if not zero_block:
+                numeric = _central_difference(
+                    lambda xs: objective(xs.unsqueeze(1), people_idx)[:, 0], x[0])
+                _assert_close(jac[0], numeric, "overlapping spheres")

@@ -15,6 +15,8 @@ Jacobians; ``test/test_jacobians.py`` checks them against finite differences).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor
 
@@ -88,23 +90,33 @@ def squared_norm(residuals: Tensor) -> Tensor:
     return (residuals * residuals).sum(-1)
 
 
+@dataclass(frozen=True)
+class ZeroJacobian:
+    """A block's Jacobian that is identically zero here, (..., m, columns) not materialised
+    (the interpenetration pairs when nothing overlaps: about half the rows of a fit's residual
+    vector, which would be half the work of its normal matrix)."""
+    columns: int
+
+
 class Energy:
     """A sum of squares kept as named residual blocks (..., m), one per term, with their
     Jacobians (..., m, n) when they were asked for: ``+`` adds terms, :meth:`residuals` is the
-    vector the least-squares solver minimises (:meth:`jacobian` its Jacobian), :meth:`terms`
-    the energy of each term and :meth:`total` their sum (the one place a total is computed)."""
+    vector the least-squares solver minimises (:meth:`jacobian` its Jacobian,
+    :meth:`normal_equations` what the solver takes of the two), :meth:`terms` the energy of each
+    term and :meth:`total` their sum (the one place a total is computed)."""
 
     #: the order of the blocks in the residual vector, whatever order the terms were added in
     ORDER = ("joints", "torso", "head", "depth", "pose_prior", "range", "angle_prior",
              "shape_prior", "interpenetration", "temporal")
 
     def __init__(self, blocks: dict[str, Tensor] | None = None,
-                 jacobians: dict[str, Tensor] | None = None) -> None:
+                 jacobians: dict[str, Tensor | ZeroJacobian] | None = None) -> None:
         self.blocks = dict(blocks or {})
         self.jacobians = dict(jacobians or {})
 
     @classmethod
-    def term(cls, name: str, residuals, jacobian: Tensor | None = None) -> "Energy":
+    def term(cls, name: str, residuals, jacobian: Tensor | ZeroJacobian | None = None
+             ) -> "Energy":
         """One term from its residuals, or from a (residuals, jacobian) pair."""
         if name not in cls.ORDER:    # it would silently drop out of the residual vector
             raise ValueError(f"unknown energy term {name!r}: add it to Energy.ORDER")
@@ -125,9 +137,33 @@ class Energy:
         """(..., M) all blocks, concatenated in :data:`ORDER`."""
         return torch.cat([self.blocks[name] for name in self._ordered()], dim=-1)
 
+    def _jacobian_of(self, name: str) -> Tensor:
+        jacobian = self.jacobians[name]
+        if isinstance(jacobian, ZeroJacobian):
+            return self.blocks[name].new_zeros(*self.blocks[name].shape, jacobian.columns)
+        return jacobian
+
     def jacobian(self) -> Tensor:
         """(..., M, n) the Jacobian of :meth:`residuals`."""
-        return torch.cat([self.jacobians[name] for name in self._ordered()], dim=-2)
+        return torch.cat([self._jacobian_of(name) for name in self._ordered()], dim=-2)
+
+    def normal_equations(self) -> tuple[Tensor, Tensor, Tensor]:
+        """(cost (...), J^T r (..., n), J^T J (..., n, n)) of :meth:`residuals` r and
+        :meth:`jacobian` J, the blocks with a :class:`ZeroJacobian` left out of the products
+        (they add to the cost only)."""
+        residuals = self.residuals()
+        cost = squared_norm(residuals)
+        moving = [name for name in self._ordered()
+                  if not isinstance(self.jacobians[name], ZeroJacobian)]
+        if not moving:                         # nothing moves the energy at all
+            columns = next(iter(self.jacobians.values())).columns
+            return cost, cost.new_zeros(*cost.shape, columns), \
+                cost.new_zeros(*cost.shape, columns, columns)
+        if len(moving) < len(self.blocks):
+            residuals = torch.cat([self.blocks[name] for name in moving], dim=-1)
+        jacobian = torch.cat([self.jacobians[name] for name in moving], dim=-2)    # (...,m,n)
+        transposed = jacobian.transpose(-1, -2)
+        return cost, (transposed @ residuals.unsqueeze(-1)).squeeze(-1), transposed @ jacobian
 
     def terms(self) -> dict[str, Tensor]:
         """name -> (...) energy of the term."""

@@ -23,7 +23,7 @@ from torch import Tensor
 from mfpm_ros.geometry import Camera
 from . import energy as E
 from . import priors as Pr
-from .energy import Energy
+from .energy import Energy, ZeroJacobian
 
 NB = 10
 BETAS = slice(0, 10)
@@ -64,6 +64,14 @@ class FreeColumns:
         self._rows: dict[tuple, Tensor] = {}
         self._mixtures: dict[tuple[int, int], tuple[Pr.GMMPrior, Tensor]] = {}
         self._scaled: dict[bytes, Tensor] = {}
+        self._kept: dict[tuple, object] = {}
+
+    def kept(self, key: tuple, make: Callable[[], object]):
+        """Another constant of this free set (the solver's bounds and step limits), ``make()``
+        the first time ``key`` is asked for."""
+        if key not in self._kept:
+            self._kept[key] = make()
+        return self._kept[key]
 
     def rows(self, params: slice | list[int]) -> Tensor:
         """(m, n): the one-hot rows of the parameters ``params`` (a slice or indices)."""
@@ -310,9 +318,10 @@ class TermsAt:
             return Energy.term("interpenetration", Pr.interpenetration_residuals(
                 joints, self.p[..., BETAS], self.f.spheres, weight))
         d_joints = self._kinematics()[0].view(S, B, 24, 3, -1)
-        return Energy.term("interpenetration", Pr.interpenetration_residuals(
-            joints, self.p[..., BETAS], self.f.spheres, weight, d_joints,
-            self.columns.rows(BETAS)))
+        residuals, jacobian = Pr.interpenetration_residuals(
+            joints, self.p[..., BETAS], self.f.spheres, weight, d_joints, self.columns.rows(BETAS))
+        return Energy.term("interpenetration", residuals,
+                           ZeroJacobian(len(self.free)) if jacobian is None else jacobian)
 
     def E_temporal(self, previous: Tensor, weights: Tensor) -> Energy:  # noqa: N802
         """Tracking's smoothness towards the previous frame's fit ``previous`` (B, 85);
@@ -337,11 +346,11 @@ class Objective:
         self.targets = targets
         self.energy = energy
         self.free = free
+        self.columns = fitter.free_columns(free)
         # base with the free entries zeroed, plus a one-hot selection: p = base0 + X @ select
         self.base0 = base.clone()
         self.base0[:, free] = 0.0
-        self.select = torch.zeros(len(free), NUM_PARAMS, dtype=base.dtype)
-        self.select[torch.arange(len(free)), free] = 1.0
+        self.select = self.columns.one_hot.T                              # (n, 85)
         # the last two evaluations of all rows at one point (the solver's last accepted point
         # and its last trial): the fitter reports the energy at the solution, and builds its
         # outputs from that evaluation's forward, without a rerun
@@ -365,24 +374,29 @@ class Objective:
 
     def max_step(self, config) -> Tensor:
         """(n,) largest change per LM step of each free parameter: rotations and betas are
-        bounded (config.lm_max_step_rad / lm_max_step_beta), translations are not."""
-        step = torch.full((len(self.free),), float("inf"), dtype=torch.float64)
-        free = self.free
-        rot = (free >= ORIENT.start) & (free < POSE.stop)
-        step[rot] = config.lm_max_step_rad
-        step[free < BETAS.stop] = config.lm_max_step_beta
-        return step
+        bounded (config.lm_max_step_rad / lm_max_step_beta), translations are not. Made once
+        per free set and limits (the solver does not write to it)."""
+        def make() -> Tensor:
+            step = torch.full((len(self.free),), float("inf"), dtype=torch.float64)
+            free = self.free
+            step[(free >= ORIENT.start) & (free < POSE.stop)] = config.lm_max_step_rad
+            step[free < BETAS.stop] = config.lm_max_step_beta
+            return step
+        return self.columns.kept(("max_step", config.lm_max_step_rad, config.lm_max_step_beta),
+                                 make)
 
     def bounds(self) -> tuple[Tensor, Tensor]:
         """(lower (n,), upper (n,)) of the free parameters: the anatomical range limits of the
-        body joints (priors.JOINT_RANGES_DEG), unbounded elsewhere."""
-        lower = torch.full((len(self.free),), -float("inf"), dtype=torch.float64)
-        upper = torch.full((len(self.free),), float("inf"), dtype=torch.float64)
-        pose = (self.free >= POSE.start) & (self.free < POSE.stop)
-        k = self.free[pose] - POSE.start
-        lower[pose] = self.f.range_lo[k]
-        upper[pose] = self.f.range_hi[k]
-        return lower, upper
+        body joints (priors.JOINT_RANGES_DEG), unbounded elsewhere. Made once per free set."""
+        def make() -> tuple[Tensor, Tensor]:
+            lower = torch.full((len(self.free),), -float("inf"), dtype=torch.float64)
+            upper = torch.full((len(self.free),), float("inf"), dtype=torch.float64)
+            pose = (self.free >= POSE.start) & (self.free < POSE.stop)
+            k = self.free[pose] - POSE.start
+            lower[pose] = self.f.range_lo[k]
+            upper[pose] = self.f.range_hi[k]
+            return lower, upper
+        return self.columns.kept(("bounds",), make)
 
     def params(self, x: Tensor, idx: Tensor | None = None) -> Tensor:
         """Free entries x (..., B, n) -> full parameters (..., B, 85)."""
@@ -395,9 +409,18 @@ class Objective:
         terms = TermsAt(self.f, self.info, self.camera, self.targets, p, idx)
         return self._evaluate(p, idx, terms).residuals()
 
-    def jacobian(self, x: Tensor, idx: Tensor | None) -> tuple[Tensor, Tensor]:
-        """x (Ba, n) -> residuals (Ba, M) and their exact Jacobian (Ba, M, n)."""
+    def _linearised(self, x: Tensor, idx: Tensor | None) -> Energy:
         p = self.params(x.unsqueeze(0), idx)
         terms = TermsAt(self.f, self.info, self.camera, self.targets, p, idx, free=self.free)
-        energy = self._evaluate(p, idx, terms)
+        return self._evaluate(p, idx, terms)
+
+    def jacobian(self, x: Tensor, idx: Tensor | None) -> tuple[Tensor, Tensor]:
+        """x (Ba, n) -> residuals (Ba, M) and their exact Jacobian (Ba, M, n)."""
+        energy = self._linearised(x, idx)
         return energy.residuals()[0], energy.jacobian()[0]
+
+    def normal_equations(self, x: Tensor, idx: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+        """x (Ba, n) -> cost (Ba,), J^T r (Ba, n), J^T J (Ba, n, n) of the residuals and their
+        exact Jacobian (what the LM solver takes; :meth:`Energy.normal_equations`)."""
+        cost, gradient, normal = self._linearised(x, idx).normal_equations()
+        return cost[0], gradient[0], normal[0]

@@ -526,7 +526,8 @@ def interpenetration_residuals(joints: Tensor, betas: Tensor, spheres: SphereSet
 
     With ``d_joints`` (..., 24, 3, n) and ``d_betas`` (NB, n) (the derivatives of the joints and
     betas by n parameters) also the Jacobian (..., P, n): ``weight (d reach - u . (dc_i -
-    dc_j))`` on overlapping pairs, u the unit vector between the centres."""
+    dc_j))`` on overlapping pairs, u the unit vector between the centres; None when no pair
+    overlaps (residuals and Jacobian are then zero: the usual case)."""
     lead = joints.shape[:-2]
     flat = joints.reshape(-1, joints.shape[-2], 3)                          # (N,24,3)
     centres = spheres.interp @ flat                                         # (N,S,3)
@@ -542,7 +543,7 @@ def interpenetration_residuals(joints: Tensor, betas: Tensor, spheres: SphereSet
     n = d_joints.shape[-1]
     active = reach > distance
     if not bool(active.any()):               # the usual case: nothing overlaps
-        return residuals, residuals.new_zeros(*residuals.shape, n)
+        return residuals, None
     d_centres = (spheres.interp @ d_joints.reshape(-1, 24, 3 * n)).view(-1, len(spheres.part_of), 3, n)
     first, second = spheres.pairs[:, 0], spheres.pairs[:, 1]
     between = centres[:, first] - centres[:, second]                        # (N,P,3)

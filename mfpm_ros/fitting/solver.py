@@ -6,8 +6,8 @@ trust-region Gauss-Newton method of the same family). Gauss-Newton steps converg
 of iterations where gradient methods need tens, and on a CPU the cost of an iteration is set by
 per-operation overhead, not arithmetic (a 24-joint forward + backward is ~4 ms on 2 cores,
 mostly op dispatch; batching is nearly free). The Jacobian is the caller's exact one
-(``jacobian=``: the kinematic chain's closed-form derivatives and each term's own, the
-default, FitConfig.jacobian) or forward finite differences of *one* batched evaluation of all
+(``linearise=``, as the normal equations: the kinematic chain's closed-form derivatives and
+each term's own, the default, FitConfig.jacobian) or forward finite differences of *one* batched evaluation of all
 ``n + 1`` perturbed parameter vectors of every person (float64, so the truncation error ~1e-6
 of the step is far below what the fit needs), kept for measurement and as the reference.
 Measured on this model (2 cores): one LM iteration ~1.5 ms for one person against ~3 ms for one
@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 ResidualFn = Callable[[Tensor, "Tensor | None"], Tensor]
-JacobianFn = Callable[[Tensor, "Tensor | None"], "tuple[Tensor, Tensor]"]
+NormalFn = Callable[[Tensor, "Tensor | None"], "tuple[Tensor, Tensor, Tensor]"]
 
 FD_STEP = 1e-6            # relative forward-difference step (float64)
 MAX_DAMPING = 1e10        # a person whose damping passes this is stuck: stop it
@@ -48,15 +48,24 @@ def finite_difference_jacobian(fun: ResidualFn, x: Tensor, idx: Tensor | None
     return r, jac.permute(1, 2, 0)
 
 
+def normal_equations(r: Tensor, jac: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """r (Ba,M), J (Ba,M,n) -> cost (Ba,), J^T r (Ba,n), J^T J (Ba,n,n)."""
+    transposed = jac.transpose(1, 2)
+    return (r * r).sum(-1), (transposed @ r.unsqueeze(-1)).squeeze(-1), transposed @ jac
+
+
 def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
                         damping: float | Tensor = 1e-3, rel_tol: float = 1e-5,
                         max_step: Tensor | None = None, lower: Tensor | None = None,
                         upper: Tensor | None = None, return_damping: bool = False,
-                        jacobian: JacobianFn | None = None):
+                        linearise: NormalFn | None = None):
     """Minimise ``|fun(x)|^2`` per person. x0 (B,n) float64.
 
-    ``jacobian(x (Ba,n), idx) -> (r (Ba,M), J (Ba,M,n))``: the residuals and their exact
-    Jacobian; None takes forward differences of ``fun`` (:func:`finite_difference_jacobian`).
+    ``linearise(x (Ba,n), idx) -> (cost (Ba,), J^T r (Ba,n), J^T J (Ba,n,n))``: the cost and
+    the normal equations of the residuals r and their exact Jacobian J (all the solver needs of
+    J, and cheaper to carry: n x n instead of M x n, and a caller can leave out the rows whose
+    derivative is zero); None takes forward differences of ``fun``
+    (:func:`finite_difference_jacobian`).
 
     ``damping``: Marquardt's lambda (scalar or (B,) per person, e.g. carried over from the
     previous annealing step). ``max_step`` (n,): largest change of each parameter per step; a
@@ -69,8 +78,8 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
     Returns (x (B,n), cost (B,), iterations used (B,) long[, damping (B,)]). Non-finite trial
     points are rejected like uphill ones, so a NaN never enters the state.
     """
-    linearise = jacobian if jacobian is not None else \
-        (lambda x_, idx_: finite_difference_jacobian(fun, x_, idx_))
+    if linearise is None:
+        linearise = lambda x_, idx_: normal_equations(*finite_difference_jacobian(fun, x_, idx_))  # noqa: E731
     x = x0.clone()
     batch, n = x.shape
     lo = None if lower is None else lower.to(x.dtype).view(1, -1)
@@ -84,10 +93,9 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
         r = fun(x.unsqueeze(0), None)[0]
         out = (x, (r * r).sum(-1), used)
         return (*out, mu) if return_damping else out
-    r, jac = linearise(x, None)
-    cost = (r * r).sum(-1)
+    cost, grad, jtj = linearise(x, None)
     # a sum is non-finite when any entry is (inf - inf is NaN too): one reduction, not a mask
-    bad = ~torch.isfinite(cost) | ~torch.isfinite(jac.sum((1, 2)))
+    bad = ~torch.isfinite(cost) | ~torch.isfinite(jtj.sum((1, 2)))
     cost = torch.where(bad, torch.full_like(cost, float("inf")), cost)
     nu = torch.full((batch,), REJECT_FACTOR, dtype=x.dtype)
     active = ~bad                      # a person whose start is not finite is not moved
@@ -98,19 +106,16 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
             break
         everyone = idx.numel() == batch
         sel = None if everyone else idx
-        ja, ra, xa, mua, old = (jac, r, x, mu, cost) if everyone else \
-            (jac[idx], r[idx], x[idx], mu[idx], cost[idx])
-        jt = ja.transpose(1, 2)
-        jtj = jt @ ja                                                        # (Ba,n,n)
-        grad = (jt @ ra.unsqueeze(-1)).squeeze(-1)                           # (Ba,n)
-        diag = jtj.diagonal(dim1=1, dim2=2)
+        ha, ga, xa, mua, old = (jtj, grad, x, mu, cost) if everyone else \
+            (jtj[idx], grad[idx], x[idx], mu[idx], cost[idx])
+        diag = ha.diagonal(dim1=1, dim2=2)
         # Marquardt's scaling: damping relative to each parameter's own curvature, plus a
         # floor so a parameter the residuals do not see (zero column) stays put.
         floor = diag.amax(-1, keepdim=True).clamp(min=1e-12).mul_(1e-9).add_(1e-12)
-        damped = jtj.clone()
+        damped = ha.clone()
         damped.diagonal(dim1=1, dim2=2).addcmul_(mua.view(-1, 1), diag + floor)
         chol, info = torch.linalg.cholesky_ex(damped)
-        delta = torch.cholesky_solve(grad.unsqueeze(-1), chol).squeeze(-1).neg_()
+        delta = torch.cholesky_solve(ga.unsqueeze(-1), chol).squeeze(-1).neg_()
         delta = torch.where((info == 0).unsqueeze(-1) & torch.isfinite(delta), delta, 0.0)
         if limit is not None:
             shrink = (limit / delta.abs().clamp(min=1e-30)).amin(-1, keepdim=True).clamp(max=1.0)
@@ -123,33 +128,34 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
         if last:
             # the last trial needs no Jacobian: nothing will step from it
             r_try = fun(x_try.unsqueeze(0), sel)[0]
-            jac_try = ja
+            cost_try, grad_try, jtj_try = (r_try * r_try).sum(-1), ga, ha
         else:
-            r_try, jac_try = linearise(x_try, sel)
-        cost_try = (r_try * r_try).sum(-1)
+            cost_try, grad_try, jtj_try = linearise(x_try, sel)
         ok = cost_try < old                                                   # NaN < x is False
         if not last:
-            ok &= torch.isfinite(jac_try.sum((1, 2)))
-        # gain ratio (actual / predicted decrease) drives Nielsen's damping update
-        predicted = -(2.0 * (delta * grad).sum(-1) + ((ja @ delta.unsqueeze(-1)).squeeze(-1) ** 2).sum(-1))
+            ok &= torch.isfinite(jtj_try.sum((1, 2)))
+        # gain ratio (actual / predicted decrease) drives Nielsen's damping update; the model's
+        # decrease -(2 delta.J^T r + |J delta|^2), with |J delta|^2 = delta^T (J^T J) delta
+        step = delta.unsqueeze(-1)
+        predicted = -(2.0 * (delta * ga).sum(-1) + (step.transpose(1, 2) @ ha @ step).view(-1))
         rho = (old - cost_try) / predicted.clamp(min=1e-30)
         relax = (2.0 * rho.clamp(max=1.0) - 1.0).pow_(3).neg_().add_(1.0).clamp_(min=1.0 / 3.0)
         nua = nu if everyone else nu[idx]
         mu_new = torch.where(ok, (mua * relax).clamp(min=MIN_DAMPING), mua * nua)
         nu_new = torch.where(ok, REJECT_FACTOR, nua * 2.0)
         x_new = torch.where(ok.view(-1, 1), x_try, xa)
-        r_new = torch.where(ok.view(-1, 1), r_try, ra)
-        jac_new = ja if last else torch.where(ok.view(-1, 1, 1), jac_try, ja)
+        grad_new = ga if last else torch.where(ok.view(-1, 1), grad_try, ga)
+        jtj_new = ha if last else torch.where(ok.view(-1, 1, 1), jtj_try, ha)
         cost_new = torch.where(ok, cost_try, old)
         done = (ok & ((old - cost_try) < rel_tol * old.clamp(min=1e-30))) | (mu_new > MAX_DAMPING) \
             | (cost_new <= 1e-20)
         if everyone:
-            x, r, jac, cost, mu, nu = x_new, r_new, jac_new, cost_new, mu_new, nu_new
+            x, grad, jtj, cost, mu, nu = x_new, grad_new, jtj_new, cost_new, mu_new, nu_new
             used += 1
             active = ~done
         else:
-            x[idx], r[idx], jac[idx], cost[idx], mu[idx], nu[idx] = \
-                x_new, r_new, jac_new, cost_new, mu_new, nu_new
+            x[idx], grad[idx], jtj[idx], cost[idx], mu[idx], nu[idx] = \
+                x_new, grad_new, jtj_new, cost_new, mu_new, nu_new
             used[idx] += 1
             active[idx[done]] = False
     return (x, cost, used, mu) if return_damping else (x, cost, used)

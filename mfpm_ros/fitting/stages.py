@@ -110,11 +110,11 @@ def solve(objective: Objective, x0: Tensor, iterations: int, config: FitConfig,
         start = config.lm_initial_damping if damping is None else \
             damping.clamp(min=config.lm_initial_damping)
         lower, upper = objective.bounds()
-        exact = objective.jacobian if config.jacobian == "exact" else None
+        exact = objective.normal_equations if config.jacobian == "exact" else None
         x, _, used, damping = levenberg_marquardt(
             objective, x0, iterations, damping=start, rel_tol=config.lm_rel_tol,
             max_step=objective.max_step(config), lower=lower, upper=upper, return_damping=True,
-            jacobian=exact)
+            linearise=exact)
         return x, used, damping
     budget = iterations * (config.lbfgs_iterations_factor if config.optimizer == "lbfgs" else 10)
     x, cost, used = gradient_solve(objective, x0, budget, method=config.optimizer, lr=config.adam_lr)
