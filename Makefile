@@ -13,9 +13,10 @@ STAMP := $(VENV)/.mfpm-installed
 # suite waits on node processes and DDS as much as it computes. Measured on 2 cores: 514 tests
 # in 11.5 min with -n 2 on a quiet machine (2026-12-16, Intel Xeon; 502 in 13.9 min with a
 # benchmark beside it), 520 in 9.3-9.9 min (2026-12-17, AMD EPYC; 10.7-14.2 min in a clean
-# clone, the slower on a noisy day), 520 in 11.6 min in the checkout (2026-12-22), 522 in 13.6 min in a clean clone
-# with ../shared and 12.7 min (509 run, 13 skipped) in one without (2026-12-22, AMD EPYC, a noisy
-# day), against 20.5 min for 466 tests in one process. PYTEST_ARGS= runs it in one process.
+# clone, the slower on a noisy day), on a noisy 2026-12-22 (AMD EPYC) 520 in 11.6 min in the
+# checkout, 522 in 13.6 min in a clean clone with ../shared and 12.7 min (509 run, 13 skipped)
+# in one without, against 20.5 min for 466 tests in one process. PYTEST_ARGS= runs it in one
+# process.
 # -rs lists every test not run with its reason (in a clone without ../shared: the data it needs).
 PYTEST_ARGS ?= -n 2 --dist loadfile -rfEs
 
