@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from .solver import normal_products
+
 
 def gmof_residuals(error: Tensor, weight: Tensor, sigma: float, d_error: Tensor | None = None):
     """Geman-McClure penalty in SMPLify's scaling, as residuals: ``sum_i w_i sigma^2 rho(|e_i|)``
@@ -162,8 +164,7 @@ class Energy:
         if len(moving) < len(self.blocks):
             residuals = torch.cat([self.blocks[name] for name in moving], dim=-1)
         jacobian = torch.cat([self.jacobians[name] for name in moving], dim=-2)    # (...,m,n)
-        transposed = jacobian.transpose(-1, -2)
-        return cost, (transposed @ residuals.unsqueeze(-1)).squeeze(-1), transposed @ jacobian
+        return (cost, *normal_products(residuals, jacobian))
 
     def terms(self) -> dict[str, Tensor]:
         """name -> (...) energy of the term."""

@@ -48,10 +48,15 @@ def finite_difference_jacobian(fun: ResidualFn, x: Tensor, idx: Tensor | None
     return r, jac.permute(1, 2, 0)
 
 
+def normal_products(r: Tensor, jac: Tensor) -> tuple[Tensor, Tensor]:
+    """r (..., M), J (..., M, n) -> J^T r (..., n), J^T J (..., n, n)."""
+    transposed = jac.transpose(-1, -2)
+    return (transposed @ r.unsqueeze(-1)).squeeze(-1), transposed @ jac
+
+
 def normal_equations(r: Tensor, jac: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """r (Ba,M), J (Ba,M,n) -> cost (Ba,), J^T r (Ba,n), J^T J (Ba,n,n)."""
-    transposed = jac.transpose(1, 2)
-    return (r * r).sum(-1), (transposed @ r.unsqueeze(-1)).squeeze(-1), transposed @ jac
+    return ((r * r).sum(-1), *normal_products(r, jac))
 
 
 def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
@@ -128,7 +133,7 @@ def levenberg_marquardt(fun: ResidualFn, x0: Tensor, iterations: int, *,
         if last:
             # the last trial needs no Jacobian: nothing will step from it
             r_try = fun(x_try.unsqueeze(0), sel)[0]
-            cost_try, grad_try, jtj_try = (r_try * r_try).sum(-1), ga, ha
+            cost_try = (r_try * r_try).sum(-1)
         else:
             cost_try, grad_try, jtj_try = linearise(x_try, sel)
         ok = cost_try < old                                                   # NaN < x is False
