@@ -192,7 +192,7 @@ def test_stages_with_no_iterations_are_skipped(model):
 
 
 def test_predicted_starts_of_several_tracks_at_once(fitter):
-    """The tracker's constant-velocity start of several tracks in one batch equals each one's
+    """The tracker's constant-velocity start of several tracks at once equals each one's
     alone, and moves a rotation about one axis on by gain x its last step."""
     from mfpm_ros.fitting.tracker import predicted
     gain = TrackerConfig().velocity_gain
@@ -221,6 +221,26 @@ def test_predicted_starts_of_several_tracks_at_once(fitter):
     start = predicted([track], track.stamp_ns + (track.stamp_ns - track.previous_stamp_ns), gain)[0]
     angle = Rotation.from_rotvec(start.global_orient).as_euler("yxz", degrees=True)[0]
     assert angle == pytest.approx(20.0 + 10.0 * gain, abs=1e-9)
+    # a one-frame change about a turning axis: the linear start is the rotation moved on at
+    # its last body-frame velocity, R_last (R_prev^T R_last)^gain, to first order
+    rng = np.random.default_rng(4)
+    then = Rotation.from_rotvec(rng.normal(size=(24, 3)))
+    now = then * Rotation.from_rotvec(rng.normal(size=(24, 3)) * 0.1 / np.sqrt(3.0))   # ~0.1 rad
+    exact = now * Rotation.from_rotvec(gain * (then.inv() * now).as_rotvec())
+    pose = lambda r: dataclasses.replace(  # noqa: E731
+        track.result, global_orient=r.as_rotvec()[0], body_pose=r.as_rotvec()[1:].reshape(-1))
+    start = predicted([dataclasses.replace(track, result=pose(now), previous=pose(then))],
+                      track.stamp_ns + (track.stamp_ns - track.previous_stamp_ns), gain)[0]
+    got = Rotation.from_rotvec(np.concatenate([start.global_orient, start.body_pose]).reshape(24, 3))
+    off = np.degrees((exact.inv() * got).magnitude())
+    assert off.max() < 2.0 and np.median(off) < 0.5, off     # the extrapolation itself: ~3 degrees
+    # a joint whose axis-angle wrapped (179 -> 181 degrees about y, written as -179) keeps its
+    # last rotation instead of being thrown round by the jump of the vector
+    wrap = lambda deg: dataclasses.replace(  # noqa: E731
+        track.result, global_orient=Rotation.from_euler("y", deg, degrees=True).as_rotvec())
+    start = predicted([dataclasses.replace(track, result=wrap(181.0), previous=wrap(179.0))],
+                      track.stamp_ns + (track.stamp_ns - track.previous_stamp_ns), gain)[0]
+    np.testing.assert_allclose(start.global_orient, wrap(181.0).global_orient, atol=1e-12)
     assert predicted([], stamp, gain) == []
 
 

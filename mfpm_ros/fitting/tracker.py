@@ -25,7 +25,6 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from mfpm_ros.model.keypoints import LAYOUTS, TORSO_POINTS
 from mfpm_ros.geometry import Camera
@@ -46,34 +45,37 @@ class _Track:
     doubtful: bool = False               # its last warm fit was doubtful
 
 
+#: a joint's axis-angle change between two fits above which it is taken for a wrap of the
+#: representation (|theta| passing pi turns the vector round), not for motion: at 30 Hz the
+#: fastest limbs of the benchmark's running move about 0.3 rad a frame
+MAX_ROTVEC_STEP = 1.0
+
+
 def predicted(tracks: list[_Track], stamp_ns: int, gain: float) -> list[FitResult]:
     """Each track's last fit moved on to ``stamp_ns`` at its last velocity times ``gain``:
-    each joint's rotation by its last change ``R_last (R_prev^T R_last)^a`` and the translation
-    linearly, ``a = gain * dt / dt_last`` (at most 2: a long gap is not extrapolated further).
-    Shape is kept. The last fit itself when there is no velocity yet. All tracks' rotations go
-    through scipy in one batch (its per-call cost is most of the work for one person)."""
-    moving, fractions = [], []
-    for k, track in enumerate(tracks):
+    every parameter linearly, ``last + a (last - previous)`` with ``a = gain * dt / dt_last``
+    (at most 2: a long gap is not extrapolated further), the joint rotations in their
+    axis-angle parameters too. For the small change of one frame that is the rotation
+    ``R_last (R_prev^T R_last)^a`` to first order, at a tenth of the cost (scipy's rotations
+    took 0.6 ms of a 10 ms warm fit); a joint whose axis-angle wrapped between the two fits
+    (a change above ``MAX_ROTVEC_STEP``) keeps its last rotation. Shape is kept. The last fit
+    itself when there is no velocity yet."""
+    out = []
+    for track in tracks:
+        last, before = track.result, track.previous
         dt_last = track.stamp_ns - track.previous_stamp_ns
-        if track.previous is not None and gain > 0 and dt_last > 0:
-            moving.append(k)
-            fractions.append(gain * min(max((stamp_ns - track.stamp_ns) / dt_last, 0.0), 2.0))
-    moved = {}
-    if moving:
-        def rotations(fits) -> Rotation:                  # (moving * 24) joint rotations
-            return Rotation.from_rotvec(np.stack([np.concatenate([r.global_orient, r.body_pose])
-                                                  for r in fits]).reshape(-1, 3))
-        now = rotations([tracks[k].result for k in moving])
-        then = rotations([tracks[k].previous for k in moving])
-        a = np.repeat(np.asarray(fractions), 24)[:, None]
-        poses = (now * Rotation.from_rotvec(a * (then.inv() * now).as_rotvec())).as_rotvec()
-        for k, a_k, pose in zip(moving, fractions, poses.reshape(len(moving), -1)):
-            last, before = tracks[k].result, tracks[k].previous
-            moved[k] = {"global_orient": pose[:3], "body_pose": pose[3:],
-                        "transl": last.transl + a_k * (last.transl - before.transl)}
-    return [dataclasses.replace(t.result, **moved.get(k, {}),
-                                energy={**t.result.energy, "reference_per_point": t.reference})
-            for k, t in enumerate(tracks)]
+        moved = {}
+        if before is not None and gain > 0 and dt_last > 0:
+            a = gain * min(max((stamp_ns - track.stamp_ns) / dt_last, 0.0), 2.0)
+            now = np.concatenate([last.global_orient, last.body_pose]).reshape(24, 3)
+            step = now - np.concatenate([before.global_orient, before.body_pose]).reshape(24, 3)
+            step[np.einsum("ij,ij->i", step, step) > MAX_ROTVEC_STEP ** 2] = 0.0
+            pose = (now + a * step).reshape(-1)
+            moved = {"global_orient": pose[:3], "body_pose": pose[3:],
+                     "transl": last.transl + a * (last.transl - before.transl)}
+        out.append(dataclasses.replace(last, **moved,
+                                       energy={**last.energy, "reference_per_point": track.reference}))
+    return out
 
 
 class Tracker:
