@@ -191,6 +191,25 @@ def test_stages_with_no_iterations_are_skipped(model):
         FitConfig(lifter_head_refine_iterations=-1)
 
 
+def test_head_stage_pull_towards_the_lifted_start(model):
+    """``lifter_anchor_head_scale`` > 0 keeps the head stage's fit nearer the lifted pose than
+    none does (the body stage's pull, carried into the refinement); negative or NaN values
+    are refused."""
+    truth = person_params(WALK_POSE, yaw_deg=30.0, distance=4.0)
+    kp = detections(truth, noise_px=2.0, seed=3)[None]
+    off = {}
+    for scale in (0.0, 1.0):
+        fitter = Fitter(model, FitConfig(lifter_anchor_head_scale=scale))
+        result = fitter.fit(kp, "body25", CAMERA)[0]
+        assert result.fitted
+        lifted = fitter.lifter.lift(kp, "body25", CAMERA).body_pose[0]          # (H,69)
+        off[scale] = float(np.abs(lifted - result.body_pose).mean(1).min())
+    assert off[1.0] < 0.8 * off[0.0], off
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="lifter_anchor_head_scale"):
+            FitConfig(lifter_anchor_head_scale=bad)
+
+
 def test_predicted_starts_of_several_tracks_at_once(fitter):
     """The tracker's constant-velocity start of several tracks at once equals each one's
     alone, and moves a rotation about one axis on by gain x its last step."""

@@ -3,6 +3,7 @@
     mfpm_bench [--quick] [--setting same-model|mismatch|proportions|real-motion|both|all]
                [--json PATH] [--plots DIR] [--seed N] [--actions A,B,...] [--frames N] [--threads N]
                [--pose-prior open|ranges|both] [--gmm PATH] [--corpus PATH] [--init lifter|torso]
+               [--real-motion-subjects test|train]
 
 For each setting (``same-model``: ground truth from the fitted model; ``mismatch``: bodies,
 keypoints and focal length the fitter cannot represent exactly, the headline; ``proportions``:
@@ -83,6 +84,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="annealed pose prior weights with the open prior (default: the config's)")
     p.add_argument("--corpus", metavar="PATH", default=None,
                    help="retargeted CMU corpus for real-motion (default out/mocap/cmu_retargeted.npz)")
+    p.add_argument("--real-motion-subjects", choices=("test", "train"), default="test",
+                   help="whose clips the real-motion setting shows: the held-out test subjects "
+                        "(the benchmark) or the train subjects (for tuning the fitter without "
+                        "looking at the test subjects; the prior and the lifter were trained on "
+                        "them, so the figures flatter both)")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON here")
     p.add_argument("--plots", metavar="DIR", help="write PNG plots into this folder")
     p.add_argument("--seed", type=int, default=0)
@@ -139,7 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if REAL in settings:
         from mfpm_ros.bench.real_motion import load_real_motion
         try:
-            real = load_real_motion(args.corpus)
+            real = load_real_motion(args.corpus, split=args.real_motion_subjects)
         except FileNotFoundError as e:
             print(f"mfpm_bench: {e}", file=sys.stderr)
             return 2
@@ -227,8 +233,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             "clips_per_action": plan.clips, "eval_frames_per_clip": plan.eval_per_clip,
             "frames_per_action": plan.frames}
         if s == REAL:
-            result["settings"][s]["note"] = REAL_NOTE
-            result["settings"][s]["test_clips"] = [str(real.corpus["clips"][c]) for c in real.clips]
+            result["settings"][s]["note"] = REAL_NOTE if args.real_motion_subjects == "test" else \
+                REAL_NOTE.replace("Held-out CMU test subjects", "CMU train subjects (a tuning run: "
+                                  "the pose prior and the lifter were trained on them)")
+            result["settings"][s]["subjects"] = args.real_motion_subjects
+            result["settings"][s][f"{args.real_motion_subjects}_clips"] = [
+                str(real.corpus["clips"][c]) for c in real.clips]
         all_runs[s] = runs
         all_clips[s] = clips_by_action
     bar.close()

@@ -42,7 +42,8 @@ FEET25 = (11, 14, 19, 20, 21, 22, 23, 24)     # ankles, toes, heels
 
 @dataclass
 class RealMotionData:
-    """The test split of the retargeted corpus, with what the camera/detector stage needs."""
+    """One split of the retargeted corpus (the test subjects unless asked otherwise), with what
+    the camera/detector stage needs."""
     corpus: dict
     clips: list[int]                  # corpus rows of the test clips
     groups: list[str]                 # columns: the activity groups present, in GROUPS order
@@ -52,9 +53,12 @@ class RealMotionData:
         return [c for c in self.clips if str(self.corpus["clip_group"][c]) == group]
 
 
-def load_real_motion(path=None) -> RealMotionData:
-    """Read the retargeted corpus (default ``out/mocap/cmu_retargeted.npz``) and prepare its
-    test split. Raises FileNotFoundError with the command that writes it."""
+def load_real_motion(path=None, split: str = "test") -> RealMotionData:
+    """Read the retargeted corpus (default ``out/mocap/cmu_retargeted.npz``) and prepare the
+    clips of one split: ``test`` (the benchmark) or ``train`` (tuning without the test
+    subjects). Raises FileNotFoundError with the command that writes it."""
+    if split not in ("test", "train"):
+        raise ValueError(f"split must be 'test' or 'train', not {split!r}")
     import torch
 
     from mfpm_ros.mocap.corpus import GROUPS
@@ -63,9 +67,9 @@ def load_real_motion(path=None) -> RealMotionData:
     from mfpm_ros.model.forward import KeypointForward
     from mfpm_ros.model.skeleton import JOINT_INDEX
     corpus = load_corpus(path)
-    clips = [i for i, s in enumerate(corpus["clip_split"]) if str(s) == "test"]
+    clips = [i for i, s in enumerate(corpus["clip_split"]) if str(s) == split]
     if not clips:
-        raise FileNotFoundError("the retargeted corpus has no clips of the test subjects")
+        raise FileNotFoundError(f"the retargeted corpus has no clips of the {split} subjects")
     groups = [g for g in GROUPS if any(str(corpus["clip_group"][c]) == g for c in clips)]
     model = load_body_model(dtype=torch.float64)
     kf = KeypointForward(model, landmark_names=())

@@ -29,6 +29,7 @@ energy carries its square (SPIN writes ``pose_prior_weight ** 2``).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 
@@ -101,12 +102,20 @@ class FitConfig:
     # depth, the lifter's answer to that is the better guess [measured]
     lifter_anchor_pose_weight: float = 10.0
     lifter_anchor_shape_weight: float = 20.0
-    # the same pull in the head stage too: without it the head stage's refinement of the whole
-    # body walks away from the lifted start. A trade, so off [measured, quick benchmark frames
-    # of seed 1, the real-motion frames from the *train* subjects: real motion 59.3 -> 53.0 mm,
-    # head error 22.7 -> 19.4 deg; but same-model 63.0 -> 65.8, mismatch 71.4 -> 73.2 mm, and a
-    # noise-free frontal straight pose 5 -> 31 mm (the bent lifted legs stay bent)]
-    lifter_anchor_head: bool = False
+    # the same pull in the head stage too, at this fraction of the residual weights above (0:
+    # none): without it the head stage's refinement of the whole body walks away from the
+    # lifted start, at full weight it holds wrong lifted limbs. Cold fits are better with 0.45,
+    # tracks are not, so 0 [measured 2026-12-22, quick benchmark frames of seeds 1 and 2, the
+    # real-motion frames from the *train* subjects, mfpm PA-MPJPE same-model / mismatch /
+    # proportions / real motion: 0: 64.12 / 71.69 / 63.80 / 57.46 and 61.14 / 69.34 / 63.86 /
+    # 59.67 mm; 0.3: 63.45 / 70.22 / 63.62 / 56.54 and 60.48 / 68.69 / 62.66 / 57.63; 0.45:
+    # 63.70 / 70.27 / 63.84 / 55.03 and 61.07 / 69.01 / 62.61 / 56.14, the head error lower in
+    # every setting; 1.0 on seed 1: 65.54 / 72.79 / 65.85 / 52.70, and a noise-free frontal
+    # straight pose 5 -> 31 mm (the bent lifted legs stay bent). The full benchmark (seed 0,
+    # test subjects) with 0.45: mfpm 58.01 -> 58.26 / 62.92 -> 62.81 / 61.96 -> 61.25 / 63.78 ->
+    # 61.13 mm, but mfpm_tracking 55.44 -> 55.81 / 60.04 -> 59.20 / 59.47 -> 60.11 / 61.32 ->
+    # 62.15 (real-motion walking 70.7 -> 74.3): the README's *Learned initial pose*]
+    lifter_anchor_head_scale: float = 0.0
     # the orientation test (E_o, side-on people) after this many body steps: the lifted limbs are
     # already posed, as HMR's are in the paper [measured]
     lifter_flip_test_after_steps: int = 0
@@ -294,6 +303,9 @@ class FitConfig:
         if min(self.head_iterations, self.head_refine_iterations, self.lifter_head_iterations,
                self.lifter_head_refine_iterations) < 0:
             raise ValueError("head iteration counts must be >= 0")
+        if not (self.lifter_anchor_head_scale >= 0.0 and math.isfinite(self.lifter_anchor_head_scale)):
+            raise ValueError(f"lifter_anchor_head_scale must be a finite number >= 0, not "
+                             f"{self.lifter_anchor_head_scale!r}")
         if self.optimizer not in ("lm", "lbfgs", "adam"):
             raise ValueError(f"optimizer must be 'lm', 'lbfgs' or 'adam', not {self.optimizer!r}")
         self.pose_prior_weights = tuple(float(w) for w in self.pose_prior_weights)

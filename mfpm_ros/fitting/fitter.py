@@ -479,8 +479,8 @@ class Fitter:
         # stage 4
         if cfg.use_head_term and len(info.head_rows_t) and len(info.head_free):
             t2 = time.perf_counter()
-            anchor = None if rows.anchor is None or not cfg.lifter_anchor_head else \
-                (rows.anchor, anchor_weights)
+            anchor = None if rows.anchor is None or cfg.lifter_anchor_head_scale <= 0 else \
+                (rows.anchor, cfg.lifter_anchor_head_scale * anchor_weights)
             params, iters["head"], final = S.head_stage(self, info, camera, targets, params,
                                                         I.head_config(cfg), anchor)
             timing["head"] = (time.perf_counter() - t2) * 1e3
