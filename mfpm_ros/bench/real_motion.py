@@ -45,7 +45,7 @@ class RealMotionData:
     """One split of the retargeted corpus (the test subjects unless asked otherwise), with what
     the camera/detector stage needs."""
     corpus: dict
-    clips: list[int]                  # corpus rows of the test clips
+    clips: list[int]                  # corpus rows of the split's clips
     groups: list[str]                 # columns: the activity groups present, in GROUPS order
     head_rot: np.ndarray              # (N,3,3) world rotation of the retargeted head
 

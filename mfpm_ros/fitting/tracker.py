@@ -46,8 +46,8 @@ class _Track:
 
 
 #: a joint's axis-angle change between two fits above which it is taken for a wrap of the
-#: representation (|theta| passing pi turns the vector round), not for motion: at 30 Hz the
-#: fastest limbs of the benchmark's running move about 0.3 rad a frame
+#: representation (|theta| passing pi turns the vector round, as a cold refit may), not for
+#: motion: on the benchmark's running at 30 Hz a warm fit's largest joint turn is about 0.2 rad
 MAX_ROTVEC_STEP = 1.0
 
 
