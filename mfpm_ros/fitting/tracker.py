@@ -73,8 +73,8 @@ def predicted(tracks: list[_Track], stamp_ns: int, gain: float) -> list[FitResul
             pose = (now + a * step).reshape(-1)
             moved = {"global_orient": pose[:3], "body_pose": pose[3:],
                      "transl": last.transl + a * (last.transl - before.transl)}
-        out.append(dataclasses.replace(last, **moved,
-                                       energy={**last.energy, "reference_per_point": track.reference}))
+        energy = {**last.energy, "reference_per_point": track.reference}
+        out.append(dataclasses.replace(last, **moved, energy=energy))
     return out
 
 
