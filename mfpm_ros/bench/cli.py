@@ -61,10 +61,14 @@ from mfpm_ros.bench.plots import write_plots
 from mfpm_ros.bench.report import _git_commit, _machine, markdown_tables, peak_rss_mb, source_digest
 from mfpm_ros.bench.run import MethodRuns, run_methods
 from mfpm_ros.bench.score import _mean, check_targets, score
-from mfpm_ros.bench.real_motion import LIMB12, SETTING as REAL, make_real_clips
+from mfpm_ros.bench.real_motion import LIMB12, SETTING as REAL, SPLITS, make_real_clips
 from mfpm_ros.bench.synth import ACTIONS, SETTINGS, canonical_name, make_sequence
 
-REAL_NOTE = ("Held-out CMU test subjects (real motion capture). PA-MPJPE over the 12 limb joints, "
+# whose motion the real-motion setting shows, per --real-motion-subjects
+REAL_SUBJECTS = {"test": "Held-out CMU test subjects",
+                 "train": "CMU train subjects (a tuning run: the pose prior and the lifter were "
+                          "trained on them)"}
+REAL_NOTE = (" (real motion capture). PA-MPJPE over the 12 limb joints, "
              "scored against the mocap's own joint centres; the face and foot points (detections "
              "and the nose of the 14-joint sum) come from the retargeted body model's posed "
              "landmarks, since motion capture does not record them. Columns are activity groups.")
@@ -84,7 +88,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="annealed pose prior weights with the open prior (default: the config's)")
     p.add_argument("--corpus", metavar="PATH", default=None,
                    help="retargeted CMU corpus for real-motion (default out/mocap/cmu_retargeted.npz)")
-    p.add_argument("--real-motion-subjects", choices=("test", "train"), default="test",
+    p.add_argument("--real-motion-subjects", choices=SPLITS, default="test",
                    help="whose clips the real-motion setting shows: the held-out test subjects "
                         "(the benchmark) or the train subjects (for tuning the fitter without "
                         "looking at the test subjects; the prior and the lifter were trained on "
@@ -233,9 +237,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "clips_per_action": plan.clips, "eval_frames_per_clip": plan.eval_per_clip,
             "frames_per_action": plan.frames}
         if s == REAL:
-            result["settings"][s]["note"] = REAL_NOTE if args.real_motion_subjects == "test" else \
-                REAL_NOTE.replace("Held-out CMU test subjects", "CMU train subjects (a tuning run: "
-                                  "the pose prior and the lifter were trained on them)")
+            result["settings"][s]["note"] = REAL_SUBJECTS[args.real_motion_subjects] + REAL_NOTE
             result["settings"][s]["subjects"] = args.real_motion_subjects
             result["settings"][s][f"{args.real_motion_subjects}_clips"] = [
                 str(real.corpus["clips"][c]) for c in real.clips]

@@ -38,6 +38,9 @@ SETTING = "real-motion"
 LIMB12: tuple[int, ...] = (M.R_ANKLE, M.R_KNEE, M.R_HIP, M.L_HIP, M.L_KNEE, M.L_ANKLE,
                            M.R_WRIST, M.R_ELBOW, M.R_SHOULDER, M.L_SHOULDER, M.L_ELBOW, M.L_WRIST)
 FEET25 = (11, 14, 19, 20, 21, 22, 23, 24)     # ankles, toes, heels
+#: the corpus splits the setting can show: the benchmark's held-out subjects, or the train
+#: subjects for tuning without looking at them (``mfpm_ros.mocap.corpus.split_of``)
+SPLITS: tuple[str, ...] = ("test", "train")
 
 
 @dataclass
@@ -57,8 +60,8 @@ def load_real_motion(path=None, split: str = "test") -> RealMotionData:
     """Read the retargeted corpus (default ``out/mocap/cmu_retargeted.npz``) and prepare the
     clips of one split: ``test`` (the benchmark) or ``train`` (tuning without the test
     subjects). Raises FileNotFoundError with the command that writes it."""
-    if split not in ("test", "train"):
-        raise ValueError(f"split must be 'test' or 'train', not {split!r}")
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {', '.join(SPLITS)}, not {split!r}")
     import torch
 
     from mfpm_ros.mocap.corpus import GROUPS
