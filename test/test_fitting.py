@@ -210,6 +210,34 @@ def test_head_stage_pull_towards_the_lifted_start(model):
             FitConfig(lifter_anchor_head_scale=bad)
 
 
+def test_warm_fit_pull_towards_the_frame_lifted_pose(model):
+    """``warm_lifter_pull`` > 0 pulls a warm fit's body pose towards its frame's lifted pose
+    (reported as the ``lifter_pull`` energy); 0, or a torso start, lifts nothing; negative or
+    NaN values are refused."""
+    truth = person_params(WALK_POSE, yaw_deg=30.0, distance=4.0)
+    first = detections(truth, noise_px=2.0, seed=3)[None]
+    moved = truth.copy()
+    moved[13:82] += 0.05                                  # the next frame: every joint turned on
+    second = detections(moved, noise_px=2.0, seed=4)[None]
+    off = {}
+    for pull in (0.0, 1.0):
+        fitter = Fitter(model, FitConfig(warm_lifter_pull=pull))
+        start = fitter.fit(first, "body25", CAMERA)[0]
+        warm = fitter.fit(second, "body25", CAMERA, init=[start])[0]
+        assert warm.fitted and "warm" in warm.iterations and "torso" not in warm.iterations
+        assert ("lifter_pull" in warm.energy) == (pull > 0)
+        lifted = fitter.lifter.lift(second, "body25", CAMERA).body_pose[0]     # (H,69)
+        off[pull] = float(np.abs(lifted - warm.body_pose).mean(1).min())
+    assert warm.energy["lifter_pull"] > 0.0
+    assert off[1.0] < 0.8 * off[0.0], off
+    torso = Fitter(model, FitConfig(init="torso", warm_lifter_pull=1.0))
+    start = torso.fit(first, "body25", CAMERA)[0]
+    assert "lifter_pull" not in torso.fit(second, "body25", CAMERA, init=[start])[0].energy
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="warm_lifter_pull"):
+            FitConfig(warm_lifter_pull=bad)
+
+
 def test_predicted_starts_of_several_tracks_at_once(fitter):
     """The tracker's constant-velocity start of several tracks at once equals each one's
     alone, and moves a rotation about one axis on by gain x its last step."""
@@ -326,7 +354,7 @@ def test_reported_energy_is_the_energy_at_the_reported_parameters(fitter):
     """FitResult.energy and joints3d of cold and warm fits equal the stage energy and the
     forward evaluated afresh at the returned parameters (the fitter reuses the solver's last
     evaluation when it has one: it must never report a stale one)."""
-    from mfpm_ros.fitting import stages as S
+    from mfpm_ros.fitting import init as I, stages as S
     from mfpm_ros.fitting.objective import FrameTargets, TermsAt
     truth = person_params(WALK_POSE, distance=4.0)
     frames = [detections(truth, noise_px=2.0, seed=s)[None] for s in range(3)]
@@ -345,7 +373,11 @@ def test_reported_energy_is_the_energy_at_the_reported_parameters(fitter):
                                                            torch.as_tensor(weight)),
                         torch.as_tensor(result.params())[None, None])
         if start is not None and "torso" not in result.iterations:
-            energy = S.warm_energy(terms, fitter.config, torch.as_tensor(start)[None], head=True)
+            lifted = I.lifted_pull(fitter.lifter, start[None], target, weight, CAMERA, "body25")
+            pull = (torch.as_tensor(lifted), S.warm_pull_weights(fitter.config))
+            energy = S.warm_energy(terms, fitter.config, torch.as_tensor(start)[None], head=True,
+                                   pull=pull)
+            assert "lifter_pull" in energy.terms()
         else:
             energy = S.final_energy(terms, fitter.config, head=True)
         for name, value in energy.terms().items():

@@ -95,10 +95,12 @@ def _stage_objectives(fitter: Fitter, info, camera: Camera, targets: FrameTarget
                             lambda t: S.head_energy(t, config))
     yield "final", Objective(fitter, info, camera, targets, base, everything,
                              lambda t: S.final_energy(t, config, head=True))
+    lifted = (base - 0.08, S.warm_pull_weights(config))         # the pull to a frame's lift
     yield "warm", Objective(fitter, info, camera, targets, base, everything,
-                            lambda t: S.warm_energy(t, config, previous, head=True))
+                            lambda t: S.warm_energy(t, config, previous, head=True, pull=lifted))
     yield "everything", Objective(fitter, info, camera, targets, base, torch.arange(NUM_PARAMS),
-                                  lambda t: S.warm_energy(t, config, previous, head=True))
+                                  lambda t: S.warm_energy(t, config, previous, head=True,
+                                                          pull=lifted))
 
 
 def _check_objectives(fitter, layout, camera, seed):

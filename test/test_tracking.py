@@ -26,11 +26,16 @@ BAG = Path(__file__).resolve().parents[1] / "bags" / "openpose_ros2.mcap"
 # full last velocity, no periodic cold check) 37.7 mm with 3 of 119 frames fitted cold; with
 # 2 warm iterations 32.7 mm with 5 (the periodic checks included); with 1 warm iteration
 # (half the warm fit's cost), 35.7 mm with 5 (with the default open prior it is the other way
-# round: 53.6 -> 50.4 mm); now, with the 4-iteration cold schedule from the lifter, 37.0 mm
-# with 4 (open prior 50.9). Tracking must stay no worse than before, and within 2 mm of
-# today's figure (room for a change of the optimiser, not for a lost track).
+# round: 53.6 -> 50.4 mm); with the 4-iteration cold schedule from the lifter, 37.0 mm
+# with 4 (open prior 50.9). Without the warm fits' pull towards each frame's lifted pose
+# (FitConfig.warm_lifter_pull 0) tracking must stay no worse than before, and within 2 mm of
+# that figure (room for a change of the optimiser, not for a lost track). With the pull (the
+# default since 2026-12-22) this bag is tracked at 38.2 mm with 4 cold fits (open prior 50.8
+# -> 49.5): the lifter, trained on CMU motion, bends this synthetic straight-legged person a
+# little, where on the benchmark's actions and real motion the pull gains 1.5-3 mm (README,
+# *Results*); it must stay within 2 mm of 38.2.
 TRACKED_BEFORE_MM = 37.7
-TRACKED_NOW_MM = 37.0
+TRACKED_NOW_MM = {0.0: 37.0, FitConfig.warm_lifter_pull: 38.2}     # off; the default (0.3)
 BOUND_MM = 2.0
 # The tracker is checked with the ranges pose prior, the prior these figures were measured with.
 # The default open prior (learned from CMU motion, whose knees are rarely straight) bends this
@@ -54,9 +59,10 @@ def bag_frames():
     return keypoints, truth, camera
 
 
-def test_tracking_through_a_committed_bag(bag_frames):
+@pytest.mark.parametrize("pull", sorted(TRACKED_NOW_MM))
+def test_tracking_through_a_committed_bag(bag_frames, pull):
     keypoints, truth, camera = bag_frames
-    fitter = Fitter(load_body_model(), FitConfig(), pose_prior=POSE_PRIOR)
+    fitter = Fitter(load_body_model(), FitConfig(warm_lifter_pull=pull), pose_prior=POSE_PRIOR)
     tracker = Tracker(fitter)
     tracked, cold, refits = [], [], 0
     for i, ((stamp, kp, layout, ids), gt) in enumerate(zip(keypoints, truth)):
@@ -69,7 +75,10 @@ def test_tracking_through_a_committed_bag(bag_frames):
             alone = fitter.fit(kp, layout, camera)[0]
             cold.append((pa_mpjpe(alone.joints3d, gt.joints[0]), tracked[-1]))
     mean = float(np.mean(tracked))
-    assert mean <= min(TRACKED_BEFORE_MM, TRACKED_NOW_MM + BOUND_MM), f"tracked PA-MPJPE {mean:.1f} mm"
+    bound = TRACKED_NOW_MM[pull] + BOUND_MM
+    if pull == 0.0:
+        bound = min(TRACKED_BEFORE_MM, bound)
+    assert mean <= bound, f"tracked PA-MPJPE {mean:.1f} mm"
     cold_mean, tracked_there = np.mean(cold, axis=0)
     # fitting every frame alone is no better than tracking, on the frames where both ran
     assert tracked_there <= cold_mean + 1.0, (tracked_there, cold_mean)

@@ -263,6 +263,20 @@ class FitConfig:
     temporal_pose_weight: float = 5.0
     temporal_shape_weight: float = 50.0  # a person's shape does not change
     temporal_transl_weight: float = 5.0
+    # A warm fit's body joint rotations pulled towards this frame's lifted pose (init 'lifter'),
+    # at this fraction of the cold fit's lifter_anchor_pose_weight (0: no lift in warm fits).
+    # Without it a track keeps a limb depth the 2D cannot tell once it has taken it, and drifts
+    # from the poses the lifter knows: tracked running lost to cold fits in every setting, its
+    # legs by 12-15 mm. The orientation, shape and translation are not pulled (the track's own
+    # are better than one frame's lift). It costs a lift per frame, batched over the frame's
+    # warm people (paired: +4.2 ms a warm frame for one person, +9.5 ms for ten). [measured
+    # 2026-12-22, full-size benchmark frames of seed 1 (the real-motion frames from the *train*
+    # subjects), mfpm_tracking PA-MPJPE same-model / mismatch / proportions / real motion
+    # (ranges prior), actions and groups lost to cold fits in brackets: 0: 58.31 / 66.00 /
+    # 59.90 / 64.16 (74.40) mm [3/5/5/3 (5)]; 0.2: 57.05 / 64.75 / 58.48 / 62.68 (69.53)
+    # [1/3/2/1 (3)]; 0.3: 56.63 / 65.03 / 57.62 / 60.98 (66.76) [1/3/1/1 (1)]; 0.5: 58.27 /
+    # 64.79 / 58.20 / 59.45 (63.69) [1/2/2/0 (0)]. README, *Results*]
+    warm_lifter_pull: float = 0.3
     # Cold fallback when the warm fit's mean reprojection error exceeds this fraction of the
     # 2D torso height: the track has lost its person [measured: 0.12 fired on every frame of
     # people 30 px tall, whose detector noise alone is ~0.1 torso; subtler drift is the energy
@@ -306,6 +320,9 @@ class FitConfig:
         if not (self.lifter_anchor_head_scale >= 0.0 and math.isfinite(self.lifter_anchor_head_scale)):
             raise ValueError(f"lifter_anchor_head_scale must be a finite number >= 0, not "
                              f"{self.lifter_anchor_head_scale!r}")
+        if not (self.warm_lifter_pull >= 0.0 and math.isfinite(self.warm_lifter_pull)):
+            raise ValueError(f"warm_lifter_pull must be a finite number >= 0, not "
+                             f"{self.warm_lifter_pull!r}")
         if self.optimizer not in ("lm", "lbfgs", "adam"):
             raise ValueError(f"optimizer must be 'lm', 'lbfgs' or 'adam', not {self.optimizer!r}")
         self.pose_prior_weights = tuple(float(w) for w in self.pose_prior_weights)

@@ -109,7 +109,7 @@ class Energy:
 
     #: the order of the blocks in the residual vector, whatever order the terms were added in
     ORDER = ("joints", "torso", "head", "depth", "pose_prior", "range", "angle_prior",
-             "shape_prior", "interpenetration", "temporal")
+             "shape_prior", "interpenetration", "temporal", "lifter_pull")
 
     def __init__(self, blocks: dict[str, Tensor] | None = None,
                  jacobians: dict[str, Tensor | ZeroJacobian] | None = None) -> None:

@@ -48,9 +48,10 @@ class FitResult:
     ``energy`` (final values; image terms in reference px^2, see config.py): ``joints`` (E_B),
     ``head`` (E_H, reported also when the head stage is off), ``orientation`` (E_o, reference
     px), ``pose_prior``, ``range`` (L-BFGS/Adam only: LM keeps the ranges as hard bounds),
-    ``angle_prior``, ``shape_prior``, ``interpenetration``, ``temporal`` (warm fits), ``total``
-    (the sum of the minimised terms), ``mean_reproj_px`` (confidence-weighted mean error of the
-    E_B keypoints, image px), ``joints_per_point`` (E_B / sum of confidences),
+    ``angle_prior``, ``shape_prior``, ``interpenetration``, ``temporal`` and ``lifter_pull``
+    (warm fits; FitConfig.warm_lifter_pull), ``total`` (the sum of the minimised terms),
+    ``mean_reproj_px`` (confidence-weighted mean error of the E_B keypoints, image px),
+    ``joints_per_point`` (E_B / sum of confidences),
     ``reference_per_point`` (the track's usual level of it, passed in with the warm start: see
     ``Tracker``; a cold fit's own), and for a person fitted in two
     orientations the rejected one's score: ``orientation_other`` (its E_o, MFPM's test) or
@@ -137,9 +138,10 @@ def doubtful(result, config: FitConfig) -> bool:
 
 
 def _fit_energy(result) -> float:
-    """A fit's energy without the temporal term (comparable between warm and cold fits)."""
+    """A fit's energy without the pulls towards the track and the lifter (comparable between
+    warm and cold fits)."""
     e = result.energy
-    return e.get("total", math.inf) - e.get("temporal", 0.0)
+    return e.get("total", math.inf) - e.get("temporal", 0.0) - e.get("lifter_pull", 0.0)
 
 
 def _finite_params(result) -> bool:
@@ -521,12 +523,17 @@ class Fitter:
         params = torch.as_tensor(np.stack([r.params() for r in inits]))
         targets = FrameTargets(torch.as_tensor(target[ids]), torch.as_tensor(weight[ids]))
         enough = (targets.weight[:, info.body_rows_t] > 0).sum(-1) >= 4
-        params, used, solved = S.warm_stage(self, info, camera, targets, params, cfg)
+        pull = None
+        if cfg.warm_lifter_pull > 0 and cfg.init == "lifter":
+            lifted = I.lifted_pull(self.lifter, params.numpy(), target[ids], weight[ids], camera,
+                                   info.name)
+            pull = (torch.as_tensor(lifted), S.warm_pull_weights(cfg))
+        params, used, solved = S.warm_stage(self, info, camera, targets, params, cfg, pull)
         timing = {"warm": (time.perf_counter() - t0) * 1e3}
         redo, kept = [], {}
         finals = self._finish(ids, params, targets, info, camera, results, with_vertices, timing,
                               {"warm": used}, extra=None, head=cfg.use_head_term, temporal=inits,
-                              solved=solved)
+                              solved=solved, pull=pull)
         for k, i in enumerate(ids):
             rel = finals[k]
             result = results[i]
@@ -549,7 +556,7 @@ class Fitter:
                                      params[:, TRANSL], ids).cpu().numpy()
 
     def _finish(self, ids, params, targets, info, camera, results, with_vertices, timing, iters,
-                extra, head: bool, temporal=None, solved=None) -> list[float]:
+                extra, head: bool, temporal=None, solved=None, pull=None) -> list[float]:
         """Fill FitResults for people ``ids`` from their final params (B,85). Returns the
         relative reprojection error (mean px error / 2D torso height) per person. ``solved``:
         the last stage's objective, whose energy is the one reported (not evaluated again when
@@ -567,7 +574,7 @@ class Fitter:
                 minimised = S.final_energy(terms, cfg, head=head)
             else:
                 previous = torch.as_tensor(np.stack([r.params() for r in temporal]))
-                minimised = S.warm_energy(terms, cfg, previous, head=head)
+                minimised = S.warm_energy(terms, cfg, previous, head=head, pull=pull)
         energies = {name: e[0] for name, e in minimised.terms().items()}
         total = minimised.total()[0]
         if not head:           # reported, though not minimised

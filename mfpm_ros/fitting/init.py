@@ -27,6 +27,7 @@ import numpy as np
 
 from . import stages as S
 from .config import FitConfig
+from .objective import ORIENT, POSE
 
 INIT_CHOICES: tuple[str, ...] = ("lifter", "torso")
 
@@ -84,6 +85,25 @@ def lifted_start(lifter, forward, regressor, target: np.ndarray, weight: np.ndar
     facing = facing_angle_deg(lift.orient_matrix[:, 0], lift.orient_matrix[:, 1]) if hyps > 1 \
         else np.zeros(len(target))
     return LiftedStart(params, lift.probability, facing)
+
+
+def lifted_pull(lifter, params: np.ndarray, target: np.ndarray, weight: np.ndarray, camera,
+                layout: str) -> np.ndarray:
+    """A warm fit's pull target: ``params`` (P,85), the warm starts, with the body pose
+    replaced by the lifter's pose for these detections (``target`` (P,K,2) px, ``weight``
+    (P,K)) of the hypothesis facing most nearly as the start does (the track knows which way
+    the person faces better than one frame's lift). No placement: only the joint rotations
+    are pulled."""
+    from scipy.spatial.transform import Rotation
+
+    lift = lifter.lift(np.concatenate([target, weight[..., None]], -1), layout, camera)
+    start = Rotation.from_rotvec(params[:, ORIENT]).as_matrix()                     # (P,3,3)
+    turn = np.stack([facing_angle_deg(start, lift.orient_matrix[:, h])
+                     for h in range(lift.orient_matrix.shape[1])], 1)                # (P,H)
+    nearest = turn.argmin(1)
+    out = params.copy()
+    out[:, POSE] = lift.body_pose[np.arange(len(params)), nearest]
+    return out
 
 
 def _with_second(first: np.ndarray, second_rows: np.ndarray, second: np.ndarray):

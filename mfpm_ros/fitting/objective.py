@@ -326,10 +326,18 @@ class TermsAt:
     def E_temporal(self, previous: Tensor, weights: Tensor) -> Energy:  # noqa: N802
         """Tracking's smoothness towards the previous frame's fit ``previous`` (B, 85);
         ``weights`` (85,) residual weight per parameter."""
-        residuals = E.temporal_residuals(self.p, self.per_person(previous), weights)
+        return self._pull("temporal", previous, weights)
+
+    def E_lifter_pull(self, lifted: Tensor, weights: Tensor) -> Energy:  # noqa: N802
+        """The pull towards the lifter's pose ``lifted`` (B, 85) (the cold fit's start, or this
+        frame's lift in a warm fit), ``weights`` (85,) as :meth:`E_temporal`'s."""
+        return self._pull("lifter_pull", lifted, weights)
+
+    def _pull(self, name: str, towards: Tensor, weights: Tensor) -> Energy:
+        residuals = E.temporal_residuals(self.p, self.per_person(towards), weights)
         if self.free is None:
-            return Energy.term("temporal", residuals)
-        return Energy.term("temporal", residuals,
+            return Energy.term(name, residuals)
+        return Energy.term(name, residuals,
                            self.columns.scaled(weights).expand(*self.p.shape, -1))
 
 

@@ -80,11 +80,22 @@ def final_energy(t: TermsAt, config: FitConfig, *, head: bool) -> Energy:
 
 
 def warm_energy(t: TermsAt, config: FitConfig, previous: Tensor, *, head: bool,
-                weights: Tensor | None = None) -> Energy:
+                weights: Tensor | None = None,
+                pull: tuple[Tensor, Tensor] | None = None) -> Energy:
     """Tracking: the final energy + smoothness towards the previous frame's fit ``previous``
-    (B, 85), ``weights`` (85,) its residual weights (default :func:`temporal_weights`)."""
+    (B, 85), ``weights`` (85,) its residual weights (default :func:`temporal_weights`), + the
+    pull ``pull`` = (lifted (B, 85), weights (85,)) towards this frame's lifted pose, if any."""
     weights = temporal_weights(config) if weights is None else weights
-    return final_energy(t, config, head=head) + t.E_temporal(previous, weights)
+    energy = final_energy(t, config, head=head) + t.E_temporal(previous, weights)
+    return energy if pull is None else energy + t.E_lifter_pull(*pull)
+
+
+def warm_pull_weights(config: FitConfig, dtype=torch.float64) -> Tensor:
+    """(85,) residual weights of a warm fit's pull towards its frame's lifted pose: the body
+    joints' rotations only, ``config.warm_lifter_pull`` x the cold fit's pull per radian."""
+    w = torch.zeros(NUM_PARAMS, dtype=dtype)
+    w[POSE] = config.warm_lifter_pull * config.lifter_anchor_pose_weight
+    return w
 
 
 def temporal_weights(config: FitConfig, dtype=torch.float64) -> Tensor:
@@ -283,7 +294,7 @@ def body_step(fitter, info, camera, targets: FrameTargets, params: Tensor, confi
     if anchor is None:
         energy = lambda t: body_energy(t, config, step)  # noqa: E731
     else:
-        energy = lambda t: body_energy(t, config, step) + t.E_temporal(*anchor)  # noqa: E731
+        energy = lambda t: body_energy(t, config, step) + t.E_lifter_pull(*anchor)  # noqa: E731
     objective = Objective(fitter, info, camera, targets, params, free, energy)
     x, used, damping = solve(objective, params[:, free], config.body_iterations[step], config,
                                 damping)
@@ -368,7 +379,7 @@ def head_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, conf
     energy, else None). ``anchor``: the body stage's pull towards the lifted start, kept in
     both parts (without it the refinement walks the whole body away from the start the body
     stage held it near)."""
-    pull = (lambda t: t.E_temporal(*anchor)) if anchor is not None else (lambda t: Energy())
+    pull = (lambda t: t.E_lifter_pull(*anchor)) if anchor is not None else (lambda t: Energy())
     objective = Objective(fitter, info, camera, targets, params, info.head_free,
                           lambda t: head_energy(t, config) + pull(t))
     x, used, _ = solve(objective, params[:, info.head_free], config.head_iterations, config)
@@ -391,16 +402,18 @@ def head_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, conf
 
 # --- warm start -------------------------------------------------------------------------------
 
-def warm_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, config: FitConfig):
+def warm_stage(fitter, info, camera, targets: FrameTargets, params: Tensor, config: FitConfig,
+               pull: tuple[Tensor, Tensor] | None = None):
     """Tracking: only the final stage (body + head, final weights) from the previous frame's
-    fit, a few iterations, plus temporal smoothness towards that fit. Returns (params,
-    iterations, the objective)."""
+    fit, a few iterations, plus temporal smoothness towards that fit, and ``pull`` (see
+    :func:`warm_energy`). Returns (params, iterations, the objective)."""
     head = config.use_head_term and len(info.head_rows_t) > 0
     free = torch.unique(torch.cat([info.body_free, info.head_free])) if head else info.body_free
     previous = params.clone()
     weights = temporal_weights(config)
     objective = Objective(fitter, info, camera, targets, params, free,
-                          lambda t: warm_energy(t, config, previous, head=head, weights=weights))
+                          lambda t: warm_energy(t, config, previous, head=head, weights=weights,
+                                                pull=pull))
     x, used, _ = solve(objective, params[:, free], config.warm_iterations, config)
     out = params.clone()
     out[:, free] = x
