@@ -31,6 +31,9 @@ mfpm:
     # from the keypoints (mfpm_ros/data/open_lifter.npz) | torso = a neutral pose placed by the
     # shoulders and hips.
     init: lifter
+    # Pull of a tracked person's fit towards each frame's lifted pose, a fraction of the cold
+    # fit's (init lifter); 0 = no lift for tracked people (faster, less accurate tracks).
+    warm_lifter_pull: 0.3
     # Mesh markers (namespace `mesh`), at most mesh_rate_hz so the mesh never caps the joint rate.
     publish_mesh: true
     mesh_rate_hz: 10.0

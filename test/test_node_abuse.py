@@ -225,7 +225,8 @@ def test_parameters_changed_while_fitting(nodes, tmp_path):
     broken.write_bytes(b"\x00" * 64)
 
     frames = _pose_frames(300, START_NS + 300_000_000_000)    # 10 s at 30 Hz
-    initial = node.get_parameters("use_head_term", "mesh_rate_hz", "model_path", "use_orientation_term")
+    initial = node.get_parameters("use_head_term", "mesh_rate_hz", "model_path", "use_orientation_term",
+                                  "warm_lifter_pull")
     log_before = len(node.process.output())
     node.clear()
     with streaming(node, frames) as streamer:
@@ -233,14 +234,14 @@ def test_parameters_changed_while_fitting(nodes, tmp_path):
         changes = [
             {"use_head_term": False}, {"mesh_rate_hz": 2.0}, {"model_path": str(model_copy)},
             {"use_orientation_term": False}, {"use_head_term": True}, {"mesh_rate_hz": 30.0},
-            {"use_orientation_term": True},
+            {"use_orientation_term": True}, {"warm_lifter_pull": 0.0}, {"warm_lifter_pull": 0.3},
         ]
         for change in changes:
             [result] = node.set_parameters(**change)
             assert result.successful, (change, result.reason)
             time.sleep(0.3)
         for change in ({"model_path": "/nonexistent.npz"}, {"mesh_rate_hz": -1.0},
-                       {"device": "gpu"}, {"use_head_term": "yes"}):
+                       {"device": "gpu"}, {"use_head_term": "yes"}, {"warm_lifter_pull": -0.5}):
             [result] = node.set_parameters(**change)
             assert not result.successful and result.reason, change
         # Exists, so the cheap check passes; loading it fails in the worker, which keeps the

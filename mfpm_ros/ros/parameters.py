@@ -93,6 +93,11 @@ def parameter_specs() -> tuple[ParameterSpec, ...]:
                       "initial pose from the keypoints (mfpm_ros/data/open_lifter.npz), torso = "
                       "a neutral pose placed by the shoulders and hips",
                       constraints="one of " + ", ".join(INIT_CHOICES)),
+        ParameterSpec("warm_lifter_pull", defaults.warm_lifter_pull,
+                      "pull of a tracked person's fit towards each frame's lifted pose, as a "
+                      "fraction of the cold fit's (init lifter); 0 = no lift for tracked people "
+                      "(about 4 ms less per frame, tracks that keep a wrong limb depth longer)",
+                      extra=_float_range(0.0, 10.0)),
         ParameterSpec("publish_mesh", defaults.publish_mesh,
                       "publish the fitted mesh in the `mesh` marker namespace"),
         ParameterSpec("mesh_rate_hz", defaults.mesh_rate_hz,

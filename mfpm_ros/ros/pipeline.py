@@ -52,6 +52,8 @@ class PipelineSettings:
     use_head_term: bool = True
     use_orientation_term: bool = True
     init: str = "lifter"                   # cold fits start from the lifter, or the torso alone
+    # warm fits pulled towards each frame's lifted pose (FitConfig.warm_lifter_pull; 0 = off)
+    warm_lifter_pull: float = FitConfig.warm_lifter_pull
     publish_mesh: bool = True
     mesh_rate_hz: float = 10.0
     # 'display': the model's coarser display mesh (the open model's: 8000 of its 24724 faces,
@@ -84,14 +86,15 @@ class PipelineSettings:
                 raise ValueError(f"{name} must be positive (got {value})")
         if not (np.isfinite(self.mesh_alpha) and 0.0 < self.mesh_alpha <= 1.0):
             raise ValueError(f"mesh_alpha must be in (0, 1] (got {self.mesh_alpha})")
-        for name in ("mesh_rate_hz", "marker_lifetime_s"):
+        for name in ("mesh_rate_hz", "marker_lifetime_s", "warm_lifter_pull"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be zero or positive (got {value})")
 
     def fit_config(self) -> FitConfig:
         return FitConfig(use_head_term=self.use_head_term,
-                         use_orientation_term=self.use_orientation_term, init=self.init)
+                         use_orientation_term=self.use_orientation_term, init=self.init,
+                         warm_lifter_pull=self.warm_lifter_pull)
 
 
 # The /diagnostics figures measured with the wall clock.
