@@ -53,6 +53,8 @@ def _parser() -> argparse.ArgumentParser:
                    choices=("float32_multiarray", "pose_array"))
     p.add_argument("--mesh-rate", type=float, default=10.0, help="mesh_rate_hz (default 10)")
     p.add_argument("--rss-every", type=float, default=30.0, help="seconds between memory samples")
+    p.add_argument("--node-param", action="append", default=[], metavar="NAME:=VALUE",
+                   help="another node parameter (repeatable), e.g. warm_lifter_pull:=0")
     p.add_argument("--json", help="also write the figures to this file")
     return p
 
@@ -83,6 +85,10 @@ class Bench:
                    "-p", f"focal_length_px:={float(seq.fit_camera.fx)}",
                    "-p", f"image_width:={seq.fit_camera.width}",
                    "-p", f"image_height:={seq.fit_camera.height}"]
+        for param in args.node_param:
+            if ":=" not in param:
+                raise SystemExit(f"mfpm_node_bench: --node-param wants NAME:=VALUE, not {param!r}")
+            command += ["-p", param]
         self.node_process = subprocess.Popen(command, stdout=self.log, stderr=subprocess.STDOUT,
                                              stdin=subprocess.DEVNULL, env=dict(os.environ),
                                              start_new_session=True)
@@ -336,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
         results = {"cpus": len(bench.cpus), "cpu_list": bench.cpus, "input_type": args.input_type,
                    "people": args.people,
                    "mesh_rate_hz": args.mesh_rate, "capacity_hz": capacity, "steady": steady,
-                   "minutes": args.minutes}
+                   "minutes": args.minutes, "node_params": list(args.node_param)}
         print(_report(results))
         if args.json:
             Path(args.json).parent.mkdir(parents=True, exist_ok=True)
