@@ -17,7 +17,9 @@ STAMP := $(VENV)/.mfpm-installed
 # checkout, 522 in 13.6 min in a clean clone with ../shared and 12.7 min (509 run, 13 skipped)
 # in one without; that afternoon 523 in 11.9 min in a clean clone with ../shared (16.8 min
 # with the environment built first, as CI does) and 11.6 min (510 run, 13 skipped) in one
-# without; against 20.5 min for 466 tests in one process. PYTEST_ARGS= runs it in one
+# without; that evening 525 in 8.9 min in the checkout, 11.7 min in a clean clone with ../shared
+# (16.4 min with the environment) and 11.8 min (512 run, 13 skipped) in one without; against
+# 20.5 min for 466 tests in one process. PYTEST_ARGS= runs it in one
 # process.
 # -rs lists every test not run with its reason (in a clone without ../shared: the data it needs).
 PYTEST_ARGS ?= -n 2 --dist loadfile -rfEs
