@@ -317,12 +317,10 @@ class FitConfig:
         if min(self.head_iterations, self.head_refine_iterations, self.lifter_head_iterations,
                self.lifter_head_refine_iterations) < 0:
             raise ValueError("head iteration counts must be >= 0")
-        if not (self.lifter_anchor_head_scale >= 0.0 and math.isfinite(self.lifter_anchor_head_scale)):
-            raise ValueError(f"lifter_anchor_head_scale must be a finite number >= 0, not "
-                             f"{self.lifter_anchor_head_scale!r}")
-        if not (self.warm_lifter_pull >= 0.0 and math.isfinite(self.warm_lifter_pull)):
-            raise ValueError(f"warm_lifter_pull must be a finite number >= 0, not "
-                             f"{self.warm_lifter_pull!r}")
+        for name in ("lifter_anchor_head_scale", "warm_lifter_pull"):     # fractions of a pull
+            value = getattr(self, name)
+            if not (value >= 0.0 and math.isfinite(value)):
+                raise ValueError(f"{name} must be a finite number >= 0, not {value!r}")
         if self.optimizer not in ("lm", "lbfgs", "adam"):
             raise ValueError(f"optimizer must be 'lm', 'lbfgs' or 'adam', not {self.optimizer!r}")
         self.pose_prior_weights = tuple(float(w) for w in self.pose_prior_weights)

@@ -521,12 +521,12 @@ class Fitter:
         cfg = self.config
         t0 = time.perf_counter()
         params = torch.as_tensor(np.stack([r.params() for r in inits]))
-        targets = FrameTargets(torch.as_tensor(target[ids]), torch.as_tensor(weight[ids]))
+        target, weight = target[ids], weight[ids]
+        targets = FrameTargets(torch.as_tensor(target), torch.as_tensor(weight))
         enough = (targets.weight[:, info.body_rows_t] > 0).sum(-1) >= 4
         pull = None
         if cfg.warm_lifter_pull > 0 and cfg.init == "lifter":
-            lifted = I.lifted_pull(self.lifter, params.numpy(), target[ids], weight[ids], camera,
-                                   info.name)
+            lifted = I.lifted_pull(self.lifter, params.numpy(), target, weight, camera, info.name)
             pull = (torch.as_tensor(lifted), S.warm_pull_weights(cfg))
         params, used, solved = S.warm_stage(self, info, camera, targets, params, cfg, pull)
         timing = {"warm": (time.perf_counter() - t0) * 1e3}
